@@ -1,0 +1,182 @@
+"""The 23-segment Xsens MVN body model: names, hierarchy, default lengths, forward kinematics.
+
+Core frame (one convention, used everywhere, the same as Blender's): right-handed,
+Z up, the body faces −Y in the rest pose, so the subject's left side is +X.
+The rest pose is the MVN T-pose: legs down, arms sideways, spine and head up,
+feet forward. A segment's orientation is its global rotation from that T-pose,
+so the identity quaternion means "as in the T-pose" for every segment.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import rotations as rot
+
+SEGMENTS: tuple[str, ...] = (
+    "Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head",
+    "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand",
+    "LeftShoulder", "LeftUpperArm", "LeftForeArm", "LeftHand",
+    "RightUpperLeg", "RightLowerLeg", "RightFoot", "RightToe",
+    "LeftUpperLeg", "LeftLowerLeg", "LeftFoot", "LeftToe",
+)
+N_SEGMENTS = len(SEGMENTS)
+INDEX: dict[str, int] = {name: i for i, name in enumerate(SEGMENTS)}
+
+PARENTS: tuple[int, ...] = (
+    -1, 0, 1, 2, 3, 4, 5,
+    4, 7, 8, 9,
+    4, 11, 12, 13,
+    0, 15, 16, 17,
+    0, 19, 20, 21,
+)
+
+JOINTS: tuple[str, ...] = (
+    "(root)", "jL5S1", "jL4L3", "jL1T12", "jT9T8", "jT1C7", "jC1Head",
+    "jRightT4Shoulder", "jRightShoulder", "jRightElbow", "jRightWrist",
+    "jLeftT4Shoulder", "jLeftShoulder", "jLeftElbow", "jLeftWrist",
+    "jRightHip", "jRightKnee", "jRightAnkle", "jRightBallFoot",
+    "jLeftHip", "jLeftKnee", "jLeftAnkle", "jLeftBallFoot",
+)
+
+#: The sensor set, in the order used by recordings, the network and live mode.
+SENSORS: tuple[str, ...] = ("Pelvis", "LeftLowerLeg", "RightLowerLeg", "LeftForeArm", "RightForeArm")
+SENSOR_SEGMENTS: np.ndarray = np.array([INDEX[s] for s in SENSORS])
+#: The four limb sensors the network sees (pelvis-relative).
+LIMB_SENSORS: tuple[str, ...] = SENSORS[1:]
+
+KNEES: np.ndarray = np.array([INDEX["LeftLowerLeg"], INDEX["RightLowerLeg"]])  # knee = lower-leg origin
+SIP_SEGMENTS: np.ndarray = np.array(
+    [INDEX["LeftUpperArm"], INDEX["RightUpperArm"], INDEX["LeftUpperLeg"], INDEX["RightUpperLeg"]]
+)
+
+#: Segment index of each segment's mirror image (left ↔ right).
+MIRROR: np.ndarray = np.array(
+    [INDEX[n.replace("Left", "#").replace("Right", "Left").replace("#", "Right")] for n in SEGMENTS]
+)
+
+#: Where each segment points in the T-pose (its bone direction), in the core frame.
+TPOSE_DIRECTIONS: np.ndarray = np.array(
+    [
+        (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1),
+        (-1, 0, 0), (-1, 0, 0), (-1, 0, 0), (-1, 0, 0),
+        (1, 0, 0), (1, 0, 0), (1, 0, 0), (1, 0, 0),
+        (0, 0, -1), (0, 0, -1), (0, 0, -1), (0, -1, 0),
+        (0, 0, -1), (0, 0, -1), (0, 0, -1), (0, -1, 0),
+    ],
+    dtype=float,
+)
+FORWARD = np.array([0.0, -1.0, 0.0])
+LEFT = np.array([1.0, 0.0, 0.0])
+UP = np.array([0.0, 0.0, 1.0])
+
+DEFAULT_HEIGHT_M = 1.75
+
+
+def default_offsets(height_m: float = DEFAULT_HEIGHT_M) -> np.ndarray:
+    """T-pose offset of each segment origin from its parent's origin, ``[23, 3]`` metres.
+
+    Ratios of body height from Drillis & Contini (1966) as tabulated by Winter;
+    the pelvis-to-shoulder height (0.288 h) is split over L5…T8 and the shoulders.
+    """
+    h = float(height_m)
+    half_hip, half_shoulder = 0.191 * h / 2, 0.259 * h / 2
+    off = {
+        "L5": (0, 0, 0.045), "L3": (0, 0, 0.055), "T12": (0, 0, 0.055), "T8": (0, 0, 0.055),
+        "Neck": (0, 0, 0.078), "Head": (0, 0, 0.060),
+        "RightShoulder": (-0.020, 0, 0.050), "LeftShoulder": (0.020, 0, 0.050),
+        "RightUpperArm": (-(half_shoulder / h - 0.020), 0, 0.028),
+        "LeftUpperArm": (half_shoulder / h - 0.020, 0, 0.028),
+        "RightForeArm": (-0.186, 0, 0), "LeftForeArm": (0.186, 0, 0),
+        "RightHand": (-0.146, 0, 0), "LeftHand": (0.146, 0, 0),
+        "RightUpperLeg": (-half_hip / h, 0, 0), "LeftUpperLeg": (half_hip / h, 0, 0),
+        "RightLowerLeg": (0, 0, -0.245), "LeftLowerLeg": (0, 0, -0.245),
+        "RightFoot": (0, 0, -0.246), "LeftFoot": (0, 0, -0.246),
+        "RightToe": (0, -0.106, -0.039), "LeftToe": (0, -0.106, -0.039),
+    }
+    out = np.zeros((N_SEGMENTS, 3))
+    for name, v in off.items():
+        out[INDEX[name]] = np.asarray(v, dtype=float) * h
+    return out
+
+
+def leaf_lengths(offsets_m: np.ndarray) -> np.ndarray:
+    """Display length of every segment, ``[23]`` metres: the distance to its first child, or a share of the body for leaves."""
+    offsets_m = np.asarray(offsets_m, dtype=float)
+    lengths = np.zeros(N_SEGMENTS)
+    for child in range(N_SEGMENTS - 1, 0, -1):  # first child (lowest index) wins
+        lengths[PARENTS[child]] = np.linalg.norm(offsets_m[child])
+    height = body_height(offsets_m)
+    for name, share in (("Head", 0.12), ("RightHand", 0.108), ("LeftHand", 0.108), ("RightToe", 0.046), ("LeftToe", 0.046)):
+        lengths[INDEX[name]] = share * height
+    lengths[INDEX["Pelvis"]] = max(lengths[INDEX["Pelvis"]], 0.05 * height)
+    return lengths
+
+
+def body_height(offsets_m: np.ndarray) -> float:
+    """Approximate standing height (m) implied by a set of offsets.
+
+    Hip-to-ankle plus pelvis-to-head-joint make 0.839 h in the default model
+    (the foot height and the head above its joint are not in the offsets).
+    """
+    o = np.asarray(offsets_m, dtype=float)
+    leg = float(np.linalg.norm(o[INDEX["LeftLowerLeg"]]) + np.linalg.norm(o[INDEX["LeftFoot"]]))
+    up = float(sum(o[INDEX[s], 2] for s in ("L5", "L3", "T12", "T8", "Neck", "Head")))
+    return (leg + up) / 0.839
+
+
+def scale_offsets_to_height(offsets_m: np.ndarray, height_m: float) -> np.ndarray:
+    """Offsets scaled uniformly so that :func:`body_height` equals ``height_m``."""
+    return np.asarray(offsets_m, dtype=float) * (height_m / body_height(offsets_m))
+
+
+def forward_kinematics(
+    quats: np.ndarray, offsets_m: np.ndarray, root_pos_m: np.ndarray | None = None
+) -> np.ndarray:
+    """Segment origin positions ``[..., 23, 3]`` from global orientations ``[..., 23, 4]``.
+
+    ``p_child = p_parent + R_parent · offset_child``; ``offsets_m`` is ``[23, 3]``
+    (or broadcastable ``[..., 23, 3]``), ``root_pos_m`` ``[..., 3]`` (zeros if None).
+    Vectorised over every leading dimension; the loop is over the 23 segments only.
+    """
+    quats = np.asarray(quats, dtype=float)
+    offsets_m = np.broadcast_to(np.asarray(offsets_m, dtype=float), quats.shape[:-1] + (3,))
+    pos = np.zeros(quats.shape[:-1] + (3,))
+    if root_pos_m is not None:
+        pos[..., 0, :] = root_pos_m
+    for i in range(1, N_SEGMENTS):
+        p = PARENTS[i]
+        pos[..., i, :] = pos[..., p, :] + rot.rotate(quats[..., p, :], offsets_m[..., i, :])
+    return pos
+
+
+def mirror_quats(quats: np.ndarray) -> np.ndarray:
+    """Left–right mirror image (reflection x → −x) of global orientations ``[..., 23, 4]``.
+
+    Reflecting a rotation through the YZ plane maps ``(w, x, y, z)`` to ``(w, x, −y, −z)``;
+    the segments swap sides.
+    """
+    q = np.asarray(quats, dtype=float)[..., MIRROR, :]
+    return q * np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def mirror_sensor_quats(quats: np.ndarray) -> np.ndarray:
+    """Mirror image of sensor orientations ``[..., 5, 4]`` in :data:`SENSORS` order."""
+    order = np.array([SENSORS.index(SEGMENTS[MIRROR[INDEX[s]]]) for s in SENSORS])
+    return np.asarray(quats, dtype=float)[..., order, :] * np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def mirror_offsets(offsets_m: np.ndarray) -> np.ndarray:
+    """Mirror image of offsets ``[..., 23, 3]``."""
+    o = np.asarray(offsets_m, dtype=float)[..., MIRROR, :].copy()
+    o[..., 0] *= -1.0
+    return o
+
+
+def relative_to_pelvis(quats: np.ndarray, pelvis: np.ndarray) -> np.ndarray:
+    """``q_pelvis⁻¹ ⊗ q`` for ``quats [..., K, 4]`` and ``pelvis [..., 4]``."""
+    return rot.multiply(rot.conjugate(np.asarray(pelvis))[..., None, :], quats)
+
+
+def global_from_pelvis(rel: np.ndarray, pelvis: np.ndarray) -> np.ndarray:
+    """``q_pelvis ⊗ q_rel`` for ``rel [..., K, 4]`` and ``pelvis [..., 4]``."""
+    return rot.multiply(np.asarray(pelvis)[..., None, :], rel)

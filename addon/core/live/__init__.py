@@ -1,0 +1,1 @@
+"""Live serial IMUs: wire protocols, framing and worker threads (no bpy)."""

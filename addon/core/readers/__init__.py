@@ -1,0 +1,1 @@
+"""Readers: every supported file format → :class:`..take.Take`."""

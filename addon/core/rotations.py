@@ -1,0 +1,227 @@
+"""Quaternion maths, batched over any leading dimensions.
+
+Quaternions are ``(w, x, y, z)`` -- w first -- everywhere in SparsePose.
+Every function accepts arrays of shape ``[..., 4]`` (quaternions), ``[..., 3]``
+(rotation vectors) or ``[..., 3, 3]`` (matrices) and broadcasts over the
+leading dimensions, so a whole take ``[frames, 23, 4]`` is one call.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def identity(shape: tuple[int, ...] = ()) -> np.ndarray:
+    """Identity quaternions of shape ``[*shape, 4]``."""
+    q = np.zeros(tuple(shape) + (4,))
+    q[..., 0] = 1.0
+    return q
+
+
+def normalize(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``[..., 4]`` (zero-norm rows become identity)."""
+    q = np.asarray(q, dtype=float)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    out = np.where(n > _EPS, q / np.maximum(n, _EPS), 0.0)
+    out[..., 0] = np.where(n[..., 0] > _EPS, out[..., 0], 1.0)
+    return out
+
+
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` of ``[..., 4]`` arrays (broadcasting)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        (
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ),
+        axis=-1,
+    )
+
+
+def conjugate(q: np.ndarray) -> np.ndarray:
+    """Conjugate ``[..., 4]``; the inverse of a unit quaternion."""
+    q = np.asarray(q, dtype=float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+inverse = conjugate
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v [..., 3]`` by unit quaternions ``q [..., 4]``."""
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    u = q[..., 1:]
+    w = q[..., :1]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis × angle, rad) ``[..., 3]`` → unit quaternion ``[..., 4]``."""
+    r = np.asarray(rotvec, dtype=float)
+    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(x/2)/x with its Taylor series near 0
+    small = angle < 1e-6
+    k = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    return np.concatenate((np.cos(half), r * k), axis=-1)
+
+
+def log(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``[..., 4]`` → rotation vector ``[..., 3]`` on the short path (angle ≤ π)."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., :1] < 0.0, -q, q)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, q[..., :1])
+    small = s < 1e-9
+    k = np.where(small, 2.0 / np.maximum(q[..., :1], _EPS), angle / np.where(small, 1.0, s))
+    return v * k
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) between unit quaternions: ``2·acos(min(1, |⟨a, b⟩|))``."""
+    d = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    return 2.0 * np.arccos(np.minimum(1.0, d))
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
+    """Spherical interpolation from ``a`` to ``b`` (short path) at ``t`` (broadcast ``[...]``)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    t = np.asarray(t, dtype=float)[..., None]
+    d = np.sum(a * b, axis=-1, keepdims=True)
+    b = np.where(d < 0.0, -b, b)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    s = np.sin(theta)
+    near = s < 1e-6
+    wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / np.where(near, 1.0, s))
+    wb = np.where(near, t, np.sin(t * theta) / np.where(near, 1.0, s))
+    return normalize(wa * a + wb * b)
+
+
+def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Flip signs along ``axis`` (time) so consecutive quaternions have ``⟨q_t, q_t-1⟩ ≥ 0``.
+
+    Needed before baking F-curves: ``q`` and ``-q`` are the same rotation but
+    interpolate through very different paths.
+    """
+    q = np.moveaxis(np.asarray(q, dtype=float), axis, 0).copy()
+    if q.shape[0] < 2:
+        return np.moveaxis(q, 0, axis)
+    d = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.cumsum(d < 0.0, axis=0) % 2
+    sign = np.concatenate((np.ones((1,) + flips.shape[1:]), 1.0 - 2.0 * flips), axis=0)
+    return np.moveaxis(q * sign[..., None], 0, axis)
+
+
+def canonical(q: np.ndarray) -> np.ndarray:
+    """Quaternions with ``w ≥ 0`` (one representative of ``±q``)."""
+    q = np.asarray(q, dtype=float)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``[..., 4]`` → rotation matrices ``[..., 3, 3]``."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    m = np.stack(
+        (
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ),
+        axis=-1,
+    )
+    return m.reshape(q.shape[:-1] + (3, 3))
+
+
+def from_matrix(m: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``[..., 3, 3]`` → unit quaternions ``[..., 4]`` with ``w ≥ 0``.
+
+    Shepperd's method, branch-free: every candidate is computed and the most
+    stable one is picked per element.
+    """
+    m = np.asarray(m, dtype=float)
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    cands = np.stack(
+        (
+            np.stack((1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01), -1),
+            np.stack((m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20), -1),
+            np.stack((m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21), -1),
+            np.stack((m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22), -1),
+        ),
+        axis=-2,
+    )
+    diag = np.stack((m00 + m11 + m22, m00, m11, m22), -1)
+    best = np.argmax(diag, axis=-1)
+    q = np.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
+    return canonical(normalize(q))
+
+
+def to_6d(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``[..., 4]`` → 6D representation ``[..., 6]`` (first two matrix columns, Zhou et al. 2019)."""
+    m = to_matrix(q)
+    return np.concatenate((m[..., :, 0], m[..., :, 1]), axis=-1)
+
+
+def matrix_from_6d(d6: np.ndarray) -> np.ndarray:
+    """6D ``[..., 6]`` → rotation matrices ``[..., 3, 3]`` by Gram-Schmidt."""
+    d6 = np.asarray(d6, dtype=float)
+    a, b = d6[..., :3], d6[..., 3:]
+    x = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), _EPS)
+    b = b - np.sum(x * b, axis=-1, keepdims=True) * x
+    y = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), _EPS)
+    z = np.cross(x, y)
+    return np.stack((x, y, z), axis=-1)
+
+
+def from_6d(d6: np.ndarray) -> np.ndarray:
+    """6D ``[..., 6]`` → unit quaternions ``[..., 4]``."""
+    return from_matrix(matrix_from_6d(d6))
+
+
+def from_axis_angle(axis: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarray:
+    """Quaternion ``[..., 4]`` for a rotation of ``angle_rad`` about ``axis [..., 3]``."""
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), _EPS)
+    return exp(axis * np.asarray(angle_rad, dtype=float)[..., None])
+
+
+def from_euler(angles_rad: np.ndarray, order: str) -> np.ndarray:
+    """Intrinsic Euler angles ``[..., len(order)]`` applied left to right, e.g. ``order='ZYX'``.
+
+    This is the BVH/ASF convention: ``R = R_order[0] · R_order[1] · R_order[2]``.
+    """
+    angles_rad = np.asarray(angles_rad, dtype=float)
+    basis = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+    q = identity(angles_rad.shape[:-1])
+    for i, ax in enumerate(order.upper()):
+        q = multiply(q, from_axis_angle(np.array(basis[ax]), angles_rad[..., i]))
+    return q
+
+
+def from_two_frames(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rotation taking orthonormal frame ``src [..., 3, 3]`` (columns) onto ``dst``: ``dst · srcᵀ``."""
+    return from_matrix(np.asarray(dst) @ np.swapaxes(np.asarray(src), -1, -2))
+
+
+def frame_from_vectors(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
+    """Orthonormal frame ``[..., 3, 3]`` (columns): ``primary``, then ``secondary`` made orthogonal, then their cross."""
+    a = np.asarray(primary, dtype=float)
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), _EPS)
+    b = np.asarray(secondary, dtype=float)
+    b = b - np.sum(a * b, axis=-1, keepdims=True) * a
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), _EPS)
+    return np.stack((a, b, np.cross(a, b)), axis=-1)

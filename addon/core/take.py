@@ -1,0 +1,166 @@
+"""The one data model every reader returns and every consumer takes."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import body
+from . import rotations as rot
+
+
+class TakeError(ValueError):
+    """Bad input, with a message meant for the user: the file, the line or frame, what was expected."""
+
+    def __init__(self, message: str, path: str | Path | None = None, line: int | None = None, frame: int | None = None):
+        where = ""
+        if path is not None:
+            where = str(path)
+            if line is not None:
+                where += f", line {line}"
+            if frame is not None:
+                where += f", frame {frame}"
+            where += ": "
+        super().__init__(where + message)
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.frame = frame
+
+
+@dataclass
+class Take:
+    """A recording or a full-body reference, in the core frame (see :mod:`body`).
+
+    Attributes (``F`` frames):
+        name: a short name, usually the file stem.
+        fps: frame rate in Hz.
+        segment_quats: ``[F, 23, 4]`` global segment orientations (full-body reference), or None.
+        root_pos_m: ``[F, 3]`` pelvis origin in metres, or None.
+        offsets_m: ``[23, 3]`` the subject's T-pose segment offsets, or None (use :func:`body.default_offsets`).
+        sensor_quats: ``[F, 5, 4]`` sensor orientations in :data:`body.SENSORS` order, or None.
+        sensor_valid: ``[F, 5]`` False where a sensor dropped out (its quaternion is then not to be used).
+        sensors_pelvis_relative: True when the recording had no pelvis sensor, so the limb
+            sensors are already pelvis-relative and the pelvis row is the identity.
+        time_s: ``[F]`` timestamps (device time for recordings), or None for a uniform grid.
+        source: the file it came from.
+        meta: anything else a reader wants to keep (format, skeleton convention, units).
+    """
+
+    name: str
+    fps: float
+    segment_quats: np.ndarray | None = None
+    root_pos_m: np.ndarray | None = None
+    offsets_m: np.ndarray | None = None
+    sensor_quats: np.ndarray | None = None
+    sensor_valid: np.ndarray | None = None
+    sensors_pelvis_relative: bool = False
+    time_s: np.ndarray | None = None
+    source: str = ""
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        for a in (self.segment_quats, self.sensor_quats, self.root_pos_m):
+            if a is not None:
+                return int(a.shape[0])
+        return 0
+
+    @property
+    def duration_s(self) -> float:
+        return self.n_frames / self.fps if self.fps > 0 else 0.0
+
+    @property
+    def has_reference(self) -> bool:
+        return self.segment_quats is not None
+
+    def offsets(self, height_m: float | None = None) -> np.ndarray:
+        """The take's own offsets, or the default body (scaled to ``height_m`` when given)."""
+        if self.offsets_m is not None and height_m is None:
+            return self.offsets_m
+        if self.offsets_m is not None:
+            return body.scale_offsets_to_height(self.offsets_m, height_m)
+        return body.default_offsets(height_m or body.DEFAULT_HEIGHT_M)
+
+    def sensors(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(quats [F, 5, 4], valid [F, 5])``: the recorded sensors, or virtual ones from the reference."""
+        if self.sensor_quats is not None:
+            valid = self.sensor_valid if self.sensor_valid is not None else np.ones(self.sensor_quats.shape[:2], bool)
+            return self.sensor_quats, valid
+        if self.segment_quats is None:
+            raise TakeError("the take has neither sensor orientations nor a full-body reference", self.source)
+        q = self.segment_quats[:, body.SENSOR_SEGMENTS]
+        return q, np.ones(q.shape[:2], bool)
+
+    def validate(self) -> "Take":
+        """Check shapes, finiteness and unit norms; normalise near-unit quaternions. Returns self."""
+        if self.n_frames == 0:
+            raise TakeError("the take has no frames (expected at least one)", self.source)
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise TakeError(f"frame rate must be positive, got {self.fps}", self.source)
+        if self.segment_quats is not None:
+            self.segment_quats = check_quats(self.segment_quats, self.source, "segment orientation")
+        if self.sensor_quats is not None:
+            if self.sensor_valid is None:
+                self.sensor_valid = np.isfinite(self.sensor_quats).all(-1)
+            q = np.where(self.sensor_valid[..., None], self.sensor_quats, rot.identity())
+            self.sensor_quats = check_quats(q, self.source, "sensor orientation")
+        return self
+
+    def slice(self, start: int, stop: int) -> "Take":
+        """Frames ``start:stop`` as a new take (arrays are views)."""
+        sl = slice(start, stop)
+        pick = lambda a: None if a is None else a[sl]  # noqa: E731
+        return replace(
+            self, segment_quats=pick(self.segment_quats), root_pos_m=pick(self.root_pos_m),
+            sensor_quats=pick(self.sensor_quats), sensor_valid=pick(self.sensor_valid), time_s=pick(self.time_s),
+        )
+
+
+def check_quats(q: np.ndarray, source: str, what: str, tolerance: float = 0.05) -> np.ndarray:
+    """Normalise quaternions ``[F, ..., 4]`` whose norm is within ``tolerance`` of 1; raise otherwise."""
+    q = np.asarray(q, dtype=float)
+    bad = ~np.isfinite(q).all(-1)
+    if bad.any():
+        f = int(np.argwhere(bad)[0][0])
+        raise TakeError(f"{what} is not a finite number (expected a unit quaternion w, x, y, z)", source, frame=f)
+    n = np.linalg.norm(q, axis=-1)
+    off = np.abs(n - 1.0) > tolerance
+    if off.any():
+        f = int(np.argwhere(off)[0][0])
+        raise TakeError(
+            f"{what} has norm {n[off][0]:.3f} (expected a unit quaternion, norm 1 ± {tolerance})", source, frame=f
+        )
+    return q / n[..., None]
+
+
+def resample(take: Take, fps: float) -> Take:
+    """The take on a uniform grid at ``fps`` Hz (slerp for orientations, linear for positions).
+
+    Uses ``take.time_s`` when present (device time), else the take's own uniform grid.
+    A sample is invalid in the result when either neighbour was invalid.
+    """
+    n = take.n_frames
+    t_src = take.time_s if take.time_s is not None else np.arange(n) / take.fps
+    t_src = np.asarray(t_src, dtype=float) - float(t_src[0])
+    if n < 2:
+        return replace(take, fps=float(fps), time_s=None)
+    t_dst = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / fps)
+    i1 = np.clip(np.searchsorted(t_src, t_dst, side="right"), 1, n - 1)
+    i0 = i1 - 1
+    span = np.maximum(t_src[i1] - t_src[i0], 1e-12)
+    w = np.clip((t_dst - t_src[i0]) / span, 0.0, 1.0)
+
+    def q_interp(q):
+        return None if q is None else rot.slerp(q[i0], q[i1], w.reshape((-1,) + (1,) * (q.ndim - 2)))
+
+    def lin(p):
+        return None if p is None else p[i0] + (p[i1] - p[i0]) * w.reshape((-1,) + (1,) * (p.ndim - 1))
+
+    valid = None
+    if take.sensor_valid is not None:
+        valid = take.sensor_valid[i0] & take.sensor_valid[i1]
+    return replace(
+        take, fps=float(fps), segment_quats=q_interp(take.segment_quats), root_pos_m=lin(take.root_pos_m),
+        sensor_quats=q_interp(take.sensor_quats), sensor_valid=valid, time_s=None,
+    )
