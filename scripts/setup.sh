@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# Create (or update) the project's virtual environment. Idempotent.
+#   ./scripts/setup.sh            CPython 3.11 + bpy 5.0.x in .venv
+#   PYTHON=3.13 BPY=5.3 VENV=.venv-53 ./scripts/setup.sh
+#   PYTHON=3.11 BPY=4.2 VENV=.venv-42 ./scripts/setup.sh
+#   ./scripts/setup.sh --train    also the training-only tools
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON="${PYTHON:-3.11}"
+BPY="${BPY:-5.0}"
+VENV="${VENV:-.venv}"
+TRAIN=0
+for arg in "$@"; do
+  case "$arg" in
+    --train) TRAIN=1 ;;
+    *) echo "setup.sh: unknown option $arg (expected --train)" >&2; exit 2 ;;
+  esac
+done
+
+find_python() {
+  local want="$1"
+  if [ -x "$want" ]; then echo "$want"; return; fi
+  if command -v "python$want" >/dev/null 2>&1; then command -v "python$want"; return; fi
+  local root
+  root="$(pyenv root 2>/dev/null || echo "$HOME/.pyenv")"
+  local cand
+  cand="$(ls -d "$root"/versions/"$want"* 2>/dev/null | sort -V | tail -n 1 || true)"
+  if [ -n "$cand" ] && [ -x "$cand/bin/python" ]; then echo "$cand/bin/python"; return; fi
+  echo "setup.sh: no CPython $want found (PATH or pyenv); install it or set PYTHON=/path/to/python" >&2
+  exit 1
+}
+
+PY="$(find_python "$PYTHON")"
+REQS="bpy==${BPY}.* numpy onnxruntime pyserial pytest hypothesis onnx matplotlib"
+[ "$TRAIN" = 1 ] && REQS="$REQS onnxruntime"   # the trainer is plain numpy + onnx: nothing more is needed
+STAMP="$VENV/.sparsepose-stamp"
+WANT="$("$PY" -c 'import sys; print(sys.version.split()[0])') $REQS"
+
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$WANT" ]; then
+  exit 0
+fi
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "setup.sh: creating $VENV with $PY (bpy $BPY.x)"
+  "$PY" -m venv "$VENV"
+fi
+"$VENV/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip
+# shellcheck disable=SC2086
+"$VENV/bin/python" -m pip install -q --disable-pip-version-check $REQS
+"$VENV/bin/python" -c "import bpy, numpy, onnxruntime, serial; print('setup.sh: bpy', bpy.app.version_string, '| numpy', numpy.__version__, '| onnxruntime', onnxruntime.__version__)"
+echo "$WANT" > "$STAMP"
