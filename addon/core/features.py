@@ -1,0 +1,119 @@
+"""Network input features and output decoding, shared by inference and the trainer.
+
+A model's ``config`` (stored in its metadata) says how sensors become the
+network's input vector and how its output becomes 23 pelvis-relative segment
+orientations. Keeping both directions here means training and inference cannot
+drift apart.
+
+config keys:
+    input: ``"quat"`` (4 numbers per limb sensor, w ≥ 0) or ``"rotmat"`` (9 numbers).
+    window: past frame offsets at 60 Hz, e.g. ``[0]`` or ``[0, 2, 4, 6, 8]``.
+    gravity: also feed the gravity direction in the pelvis frame (3 numbers, current frame).
+    output: ``"quat"`` (4 per segment) or ``"6d"`` (6 per segment).
+    predicted_segments: indices of the segments the network outputs.
+    override_sensor_segments: use the measured limb-sensor orientations for their own segments.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import body
+from . import rotations as rot
+
+LIMB_COLUMNS = np.array([body.SENSORS.index(s) for s in body.LIMB_SENSORS])  # columns 1..4 of [F, 5, 4]
+
+
+def relative_limbs(sensor_quats: np.ndarray, pelvis_relative: bool = False) -> np.ndarray:
+    """Pelvis-relative limb-sensor orientations ``[F, 4, 4]`` from ``[F, 5, 4]`` (SENSORS order)."""
+    limbs = sensor_quats[..., LIMB_COLUMNS, :]
+    if pelvis_relative:
+        return limbs
+    return body.relative_to_pelvis(limbs, sensor_quats[..., 0, :])
+
+
+def forward_fill(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Replace invalid rows of ``values [F, ...]`` by the last valid one (the first valid one at the start).
+
+    ``valid [F]``. Vectorised with an index of the last valid frame.
+    """
+    n = values.shape[0]
+    if valid.all() or n == 0:
+        return values
+    if not valid.any():
+        return values
+    idx = np.where(valid, np.arange(n), -1)
+    idx = np.maximum.accumulate(idx)
+    idx[idx < 0] = int(np.argmax(valid))
+    return values[idx]
+
+
+def frame_vectors(rel_limbs: np.ndarray, config: dict) -> np.ndarray:
+    """Per-frame vector ``[F, D1]`` (without window) from pelvis-relative limbs ``[F, 4, 4]``."""
+    if config["input"] == "quat":
+        v = rot.canonical(rel_limbs).reshape(rel_limbs.shape[0], -1)
+    elif config["input"] == "rotmat":
+        v = rot.to_matrix(rel_limbs).reshape(rel_limbs.shape[0], -1)
+    else:
+        raise ValueError(f"unknown model input representation {config['input']!r} (expected 'quat' or 'rotmat')")
+    return v
+
+
+def gravity_in_pelvis(pelvis_quats: np.ndarray) -> np.ndarray:
+    """World up (+Z) expressed in the pelvis frame, ``[F, 3]``: the pelvis tilt the network may use."""
+    return rot.rotate(rot.conjugate(pelvis_quats), np.array([0.0, 0.0, 1.0]))
+
+
+def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, pelvis_relative: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Network inputs ``[F, D]`` (float32) and which frames may be estimated ``[F]``.
+
+    ``sensor_quats [F, 5, 4]``, ``valid [F, 5]``. A frame may be estimated when all
+    four limb sensors are valid in it; invalid samples are forward-filled so that
+    no NaN ever reaches the network, and the caller bridges invalid frames by the
+    filter's prediction. Window frames before the start repeat the first frame.
+    """
+    f = sensor_quats.shape[0]
+    limb_ok = valid[:, LIMB_COLUMNS].all(axis=1)
+    pelvis_ok = valid[:, 0] | pelvis_relative
+    ok = limb_ok & pelvis_ok
+    sq = forward_fill(sensor_quats, ok)
+    rel = relative_limbs(sq, pelvis_relative)
+    per_frame = frame_vectors(rel, config)
+    parts = []
+    for lag in config["window"]:
+        idx = np.maximum(np.arange(f) - int(lag), 0)
+        parts.append(per_frame[idx])
+    if config.get("gravity"):
+        g = np.tile([0.0, 0.0, 1.0], (f, 1)) if pelvis_relative else gravity_in_pelvis(sq[:, 0])
+        parts.append(g)
+    return np.concatenate(parts, axis=1).astype(np.float32), ok
+
+
+def output_size(config: dict) -> int:
+    per = 4 if config["output"] == "quat" else 6
+    return per * len(config["predicted_segments"])
+
+
+def encode_targets(rel_segments: np.ndarray, config: dict) -> np.ndarray:
+    """Training targets ``[F, D_out]`` from pelvis-relative segment orientations ``[F, 23, 4]``."""
+    q = rel_segments[:, config["predicted_segments"]]
+    if config["output"] == "quat":
+        return rot.canonical(q).reshape(q.shape[0], -1)
+    return rot.to_6d(q).reshape(q.shape[0], -1)
+
+
+def decode_output(y: np.ndarray, rel_limbs: np.ndarray, config: dict) -> np.ndarray:
+    """Pelvis-relative orientations ``[F, 23, 4]`` from network output ``y [F, D_out]``.
+
+    Segments the network does not predict stay identity (the pelvis itself);
+    with ``override_sensor_segments`` the limb segments take the measured sensors.
+    """
+    f = y.shape[0]
+    seg = np.asarray(config["predicted_segments"])
+    out = rot.identity((f, body.N_SEGMENTS))
+    if config["output"] == "quat":
+        out[:, seg] = rot.normalize(y.reshape(f, len(seg), 4).astype(float))
+    else:
+        out[:, seg] = rot.from_6d(y.reshape(f, len(seg), 6).astype(float))
+    if config.get("override_sensor_segments"):
+        out[:, body.SENSOR_SEGMENTS[1:]] = rel_limbs
+    return out

@@ -1,0 +1,166 @@
+"""The four-sensor network through onnxruntime: a whole take at once, or one sample at a time.
+
+A model is an ONNX file (``features [N, D] float32 → pose [N, D_out]``, optionally
+``log_var [N, S·3]``: the log variance of its own error per predicted segment and
+axis, the confidence the ``*_conf`` smoothing modes use) plus a JSON file beside it
+with the metadata: feature ``config`` (see :mod:`features`), frame rate, the
+subject-wise split, the filter's R and Q estimates and the measured metrics.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import body, features
+from . import rotations as rot
+from .take import TakeError
+
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+DEFAULT_MODEL = MODELS_DIR / "default.onnx"
+
+
+@dataclass
+class NetworkOutput:
+    """What the network said about a take.
+
+    rel_quats: ``[F, 23, 4]`` pelvis-relative segment orientations.
+    variance: ``[F, 23, 3]`` rad², the network's own error variance per segment and axis, or None.
+    valid: ``[F]`` False where a sensor was missing (the smoother bridges these frames).
+    """
+
+    rel_quats: np.ndarray
+    variance: np.ndarray | None
+    valid: np.ndarray
+
+
+def metadata_path(model_path: Path) -> Path:
+    return Path(model_path).with_suffix(".json")
+
+
+class Model:
+    """A loaded network with its metadata (``meta``)."""
+
+    def __init__(self, path: Path, meta: dict, session) -> None:
+        self.path = Path(path)
+        self.meta = meta
+        self.config: dict = meta["config"]
+        self.fps = float(meta.get("fps", 60.0))
+        self._session = session
+        self._outputs = [o.name for o in session.get_outputs()]
+        self.has_variance = "log_var" in self._outputs
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "Model":
+        """Load ``path`` (default: the shipped model) and the JSON metadata beside it."""
+        import onnxruntime as ort
+
+        path = Path(path) if path else DEFAULT_MODEL
+        meta_file = metadata_path(path)
+        if not path.is_file():
+            raise TakeError("model file not found (expected an .onnx file with a .json beside it)", path)
+        if not meta_file.is_file():
+            raise TakeError(f"model metadata {meta_file.name} not found beside the model", path)
+        meta = json.loads(meta_file.read_text())
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        return cls(path, meta, session)
+
+    @property
+    def filter_params(self):
+        from .kalman import FilterParams
+
+        return FilterParams.from_dict(self.meta["filter"])
+
+    def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Raw network outputs for features ``x [N, D]``: ``(pose [N, D_out], log_var [N, S·3] | None)``."""
+        res = self._session.run(self._outputs, {"features": np.ascontiguousarray(x, dtype=np.float32)})
+        return res[0], (res[1] if self.has_variance else None)
+
+    def _variance(self, log_var: np.ndarray | None, n: int) -> np.ndarray | None:
+        if log_var is None:
+            return None
+        seg = np.asarray(self.config["predicted_segments"])
+        var = np.full((n, body.N_SEGMENTS, 3), 1e-6)
+        var[:, seg] = np.exp(log_var.reshape(n, len(seg), 3).astype(float)) * float(self.meta.get("variance_scale", 1.0))
+        return var
+
+    def predict(self, sensor_quats: np.ndarray, valid: np.ndarray | None = None, pelvis_relative: bool = False,
+                chunk: int = 65536) -> NetworkOutput:
+        """Network output for a whole take: ``sensor_quats [F, 5, 4]`` in SENSORS order, ``valid [F, 5]``."""
+        sensor_quats = np.asarray(sensor_quats, dtype=float)
+        if valid is None:
+            valid = np.isfinite(sensor_quats).all(-1)
+        sensor_quats = np.where(valid[..., None], sensor_quats, rot.identity())
+        x, ok = features.window_features(sensor_quats, valid, self.config, pelvis_relative)
+        n = x.shape[0]
+        ys, lvs = [], []
+        for s in range(0, n, chunk):
+            y, lv = self.run(x[s:s + chunk])
+            ys.append(y)
+            lvs.append(lv)
+        y = np.concatenate(ys) if ys else np.zeros((0, features.output_size(self.config)), np.float32)
+        lv = np.concatenate(lvs) if self.has_variance and lvs else None
+        sq = features.forward_fill(sensor_quats, ok)
+        rel = features.decode_output(y, features.relative_limbs(sq, pelvis_relative), self.config)
+        return NetworkOutput(rel, self._variance(lv, n), ok)
+
+    def stream(self, pelvis_relative: bool = False) -> "NetworkStream":
+        """A streaming estimator with its own window state (live mode)."""
+        return NetworkStream(self, pelvis_relative)
+
+
+class NetworkStream:
+    """One sample at a time; gives the same numbers as :meth:`Model.predict` on the same samples."""
+
+    def __init__(self, model: Model, pelvis_relative: bool = False) -> None:
+        self.model = model
+        self.pelvis_relative = pelvis_relative
+        cfg = model.config
+        self._lags = [int(l) for l in cfg["window"]]
+        self._history: np.ndarray | None = None  # [max_lag + 1, D1] ring of per-frame vectors
+        self._pos = 0
+        self._last = None
+
+    def reset(self) -> None:
+        self._history = None
+        self._last = None
+
+    def step(self, sensor_quats: np.ndarray, valid: np.ndarray | None = None):
+        """``sensor_quats [5, 4]``, ``valid [5]`` → ``(rel_quats [23, 4], variance [23, 3] | None, ok)``.
+
+        When a limb (or the pelvis) sample is missing the last valid sample is reused
+        for the window and ``ok`` is False: the caller's filter then only predicts.
+        """
+        cfg = self.model.config
+        q = np.asarray(sensor_quats, dtype=float)
+        v = np.isfinite(q).all(-1) if valid is None else np.asarray(valid, bool)
+        ok = bool(v[features.LIMB_COLUMNS].all() and (v[0] or self.pelvis_relative))
+        if ok:
+            self._last = q.copy()
+        elif self._last is None:
+            return rot.identity((body.N_SEGMENTS,)), None, False
+        q = self._last
+        rel = features.relative_limbs(q[None], self.pelvis_relative)
+        vec = features.frame_vectors(rel, cfg)[0]
+        size = max(self._lags) + 1
+        if self._history is None:
+            self._history = np.tile(vec, (size, 1))
+            self._pos = 0
+        else:
+            self._pos = (self._pos + 1) % size
+            self._history[self._pos] = vec
+        parts = [self._history[(self._pos - lag) % size] for lag in self._lags]
+        if cfg.get("gravity"):
+            g = np.array([0.0, 0.0, 1.0]) if self.pelvis_relative else features.gravity_in_pelvis(q[0])
+            parts.append(g)
+        x = np.concatenate(parts)[None].astype(np.float32)
+        y, lv = self.model.run(x)
+        out = features.decode_output(y, rel, cfg)[0]
+        var = self.model._variance(lv, 1)
+        return out, (None if var is None else var[0]), ok

@@ -1,0 +1,144 @@
+"""Take → Estimate: sensors → network → smoothing → global pose (+ knee error when there is a reference).
+
+Every surface (panel, live Stop, batch conversion, evaluation) calls these two
+functions; none has a private copy of a step.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import body, metrics, smoothing
+from . import rotations as rot
+from .network import Model, NetworkOutput
+from .take import Take, resample
+
+
+@dataclass
+class Estimate:
+    """The estimated body for a take.
+
+    take: the input take at the model's frame rate.
+    network: the raw network output (kept so re-smoothing never re-reads or re-infers).
+    pelvis_quats: ``[F, 4]`` global pelvis orientation (from the pelvis sensor; identity without one).
+    quats: ``[F, 23, 4]`` global segment orientations after smoothing.
+    root_pos_m: ``[F, 3]`` pelvis position (the reference's when there is one, else a standing height).
+    offsets_m: ``[23, 3]`` the body the pose is shown on.
+    reference_quats: ``[F, 23, 4]`` the full-body reference, or None.
+    knee_error: ``[F, 2]`` per-frame knee error (left, right) in metres, or None without a reference.
+    metrics: the method's metrics for this mode, or None without a reference.
+    """
+
+    take: Take
+    network: NetworkOutput
+    pelvis_quats: np.ndarray
+    quats: np.ndarray
+    root_pos_m: np.ndarray
+    offsets_m: np.ndarray
+    mode: str
+    strength: float
+    reference_quats: np.ndarray | None = None
+    knee_error: np.ndarray | None = None
+    metrics: dict | None = None
+    reference_offsets_m: np.ndarray | None = None
+    filter_params: object = None
+    model_name: str = ""
+    strength_defaults: dict | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.quats.shape[0])
+
+    @property
+    def fps(self) -> float:
+        return float(self.take.fps)
+
+
+def default_strength(model: Model, mode: str) -> float:
+    """The model's tuned strength for ``mode`` (from its metadata), else the smoothing module's default."""
+    tuned = model.meta.get("smoothing_defaults", {})
+    return float(tuned.get(mode, smoothing.DEFAULT_STRENGTH.get(mode, 0.5)))
+
+
+def estimate(take: Take, model: Model, mode: str = "rts", strength: float | None = None,
+             height_m: float | None = None, reference: Take | None = None) -> Estimate:
+    """Run the whole pipeline on ``take`` (resampled to the model's rate first).
+
+    ``reference``: a full-body take to score against (for a sensor-only recording);
+    by default the take's own full-body data is the reference when it has any.
+    ``height_m``: show the pose on a default body of this height instead of the take's own offsets.
+    """
+    take = take if abs(take.fps - model.fps) < 1e-6 and take.time_s is None else resample(take, model.fps)
+    sensors, valid = take.sensors()
+    net = model.predict(sensors, valid, pelvis_relative=take.sensors_pelvis_relative)
+    pelvis = features_pelvis(sensors, valid, take.sensors_pelvis_relative)
+    ref = take if reference is None else resample(reference, model.fps)
+    if ref is not None and ref.segment_quats is None:
+        ref = None
+    if ref is not None:
+        n = min(ref.n_frames, take.n_frames)
+        if n < take.n_frames:
+            take = take.slice(0, n)
+            net = NetworkOutput(net.rel_quats[:n], None if net.variance is None else net.variance[:n], net.valid[:n])
+            pelvis = pelvis[:n]
+        ref = ref.slice(0, n)
+    if height_m or ref is None:
+        offsets = take.offsets(height_m)
+    else:
+        offsets = ref.offsets()
+    if ref is not None and ref.root_pos_m is not None:
+        root = ref.root_pos_m
+    elif take.root_pos_m is not None:
+        root = take.root_pos_m
+    else:
+        root = np.tile(standing_root(offsets), (take.n_frames, 1))
+    est = Estimate(
+        take=take, network=net, pelvis_quats=pelvis, quats=net.rel_quats, root_pos_m=root, offsets_m=offsets,
+        mode=mode, strength=0.0, reference_quats=None if ref is None else ref.segment_quats,
+        reference_offsets_m=None if ref is None else ref.offsets(),
+        filter_params=model.filter_params, model_name=model.path.stem,
+        strength_defaults={m: default_strength(model, m) for m in smoothing.MODES},
+    )
+    return resmooth(est, mode, strength)
+
+
+def resmooth(est: Estimate, mode: str, strength: float | None = None) -> Estimate:
+    """Re-run only the smoothing (and the scoring) on the stored network output: the cleanup loop."""
+    if strength is None:
+        strength = (est.strength_defaults or {}).get(mode, smoothing.DEFAULT_STRENGTH.get(mode, 0.5))
+    rel = smoothing.smooth(est.network.rel_quats, mode, float(strength), est.fps, est.filter_params,
+                           variance=est.network.variance, valid=est.network.valid)
+    quats = body.global_from_pelvis(rel, est.pelvis_quats)
+    out = replace(est, quats=quats, mode=mode, strength=float(strength))
+    if est.reference_quats is not None:
+        offs = est.reference_offsets_m
+        out.knee_error = metrics.knee_error_per_frame(quats, est.reference_quats, offs, est.root_pos_m)
+        out.metrics = metrics.score(quats, est.reference_quats, offs, est.root_pos_m, est.fps)
+    return out
+
+
+def features_pelvis(sensors: np.ndarray, valid: np.ndarray, pelvis_relative: bool) -> np.ndarray:
+    """Global pelvis orientation ``[F, 4]``: the pelvis sensor, gaps bridged by slerp; identity without one."""
+    f = sensors.shape[0]
+    if pelvis_relative:
+        return rot.identity((f,))
+    ok = valid[:, 0]
+    q = rot.make_continuous(sensors[:, 0])
+    if ok.all() or not ok.any():
+        return q
+    t = np.arange(f)
+    good = np.flatnonzero(ok)
+    i1 = np.clip(np.searchsorted(good, t), 1, len(good) - 1) if len(good) > 1 else np.zeros(f, int)
+    i0 = np.maximum(i1 - 1, 0)
+    a, b = good[i0], good[np.minimum(i1, len(good) - 1)]
+    w = np.clip((t - a) / np.maximum(b - a, 1), 0.0, 1.0)
+    out = rot.slerp(q[a], q[b], w)
+    return np.where(ok[:, None], q, out)
+
+
+def standing_root(offsets_m: np.ndarray) -> np.ndarray:
+    """Pelvis position ``[3]`` of a body standing on z = 0 in the T-pose."""
+    pos = body.forward_kinematics(rot.identity((body.N_SEGMENTS,)), offsets_m)
+    sole = min(pos[body.INDEX["LeftToe"], 2], pos[body.INDEX["LeftFoot"], 2] - 0.039 * body.body_height(offsets_m))
+    return np.array([0.0, 0.0, -sole])
