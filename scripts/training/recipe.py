@@ -1,0 +1,208 @@
+"""The training recipe: configurations, augmentation, the variance head, R/Q estimation, strength tuning."""
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from addon.core import body, features, kalman, sensors, smoothing
+from addon.core import rotations as rot
+from addon.core.network import Model
+from addon.core.pipeline import estimate, resmooth
+
+from . import dataset
+from .export_onnx import export
+from .mlp import MLP, train_log_variance, train_mse
+
+_NOT_PREDICTED = {body.INDEX["Pelvis"], *[int(i) for i in body.SENSOR_SEGMENTS[1:]]}
+CONFIGS: dict[str, dict] = {
+    "paper": {
+        "config": {"input": "quat", "window": [0], "gravity": False, "output": "quat",
+                   "predicted_segments": list(range(body.N_SEGMENTS)), "override_sensor_segments": False},
+        "hidden": [200, 100], "epochs": 60, "mirror": False, "noise": False, "variance_head": False,
+        "lr": 1e-3,
+    },
+    "default": {
+        "config": {"input": "rotmat", "window": [0, 2, 4, 6, 8], "gravity": True, "output": "6d",
+                   "predicted_segments": [i for i in range(body.N_SEGMENTS) if i not in _NOT_PREDICTED],
+                   "override_sensor_segments": True},
+        "hidden": [256, 256], "epochs": 60, "mirror": True, "noise": True, "variance_head": True,
+        "lr": 2e-3,
+    },
+}
+#: Weight of each segment's outputs in the loss: the SIP segments decide the knee and elbow positions.
+SEGMENT_WEIGHT = {"LeftUpperLeg": 4.0, "RightUpperLeg": 4.0, "LeftUpperArm": 2.0, "RightUpperArm": 2.0}
+STRENGTH_GRID = np.round(np.linspace(0.0, 1.0, 21), 3)
+#: The sensor noise used for augmentation and for the "noisy" evaluation (method.md §4).
+NOISE = sensors.NoiseModel()
+
+
+def augment(arrays: dataset.Arrays, rng: np.random.Generator) -> np.ndarray:
+    """One random realisation of the sensor-noise model for every take, ``[N, 5, 4]``."""
+    out = []
+    for k, (a, b) in enumerate(zip(arrays.starts[:-1], arrays.starts[1:])):
+        take = _array_take(arrays.sensors[a:b])
+        q, _ = sensors.virtual_sensors(take, NOISE, seed=int(rng.integers(1 << 31)))
+        out.append(q)
+    return np.concatenate(out)
+
+
+def _array_take(sensor_quats: np.ndarray):
+    from addon.core.take import Take
+
+    return Take(name="aug", fps=dataset.FPS, sensor_quats=sensor_quats, sensor_valid=np.ones(sensor_quats.shape[:2], bool))
+
+
+def _weights(config: dict) -> np.ndarray:
+    per = 4 if config["output"] == "quat" else 6
+    w = np.concatenate([np.full(per, SEGMENT_WEIGHT.get(body.SEGMENTS[s], 1.0)) for s in config["predicted_segments"]])
+    return w / w.mean()
+
+
+def _residual_sq(net: MLP, x: np.ndarray, arrays: dataset.Arrays, config: dict, mean, std, sens) -> np.ndarray:
+    """Squared rotation-vector error of every predicted segment and axis ``[N, S·3]`` (rad²)."""
+    y = net.forward((x - mean) / std)
+    rel = features.decode_output(y, features.relative_limbs(sens), config)
+    seg = config["predicted_segments"]
+    r = rot.log(rot.multiply(rot.conjugate(arrays.rel_gt[:, seg]), rel[:, seg]))
+    return (r * r).reshape(r.shape[0], -1).astype(np.float32)
+
+
+def _score_modes(model: Model, takes, noisy: bool, seed: int, grid: dict[str, list[float]]) -> dict:
+    """Frame-weighted metrics of every (mode, strength) in ``grid`` on ``takes``."""
+    from addon.core import metrics
+
+    acc: dict[tuple[str, float], list] = {}
+    gt_acc = []
+    for i, t in enumerate(takes):
+        tk = _noisy(t, seed + i) if noisy else t
+        base = estimate(tk, model, mode="none", strength=0.0)
+        gt_acc.append((base.n_frames, metrics.reference_jitter(base.reference_quats, base.reference_offsets_m,
+                                                               base.root_pos_m, base.fps)))
+        for mode, strengths in grid.items():
+            if mode.endswith("_conf") and base.network.variance is None:
+                continue
+            for s in strengths:
+                e = resmooth(base, mode, s)
+                acc.setdefault((mode, float(s)), []).append((e.n_frames, e.metrics))
+    out = {k: metrics.aggregate(v) for k, v in acc.items()}
+    out[("ground_truth", 0.0)] = metrics.aggregate(gt_acc)
+    return out
+
+
+def _noisy(take, seed: int):
+    q, valid = sensors.virtual_sensors(take, NOISE, seed=seed)
+    return replace(take, sensor_quats=q, sensor_valid=valid)
+
+
+def tune_strengths(scores: dict, jitter_ratio: float = 0.7) -> dict[str, float]:
+    """Pick each mode's default strength on validation scores.
+
+    Smoothers (zero lag): the lowest knee error. Causal filters: the lowest knee error among
+    strengths whose pelvis-frame knee jitter is at most ``jitter_ratio`` × the network's,
+    else the smoothest.
+    """
+    net = scores[("none", 0.0)]
+    chosen = {"none": 0.0}
+    modes = {m for m, _ in scores if m not in ("none", "ground_truth")}
+    for mode in sorted(modes):
+        rows = [(s, m) for (mm, s), m in scores.items() if mm == mode]
+        if mode.startswith("rts"):
+            s, _ = min(rows, key=lambda r: r[1]["knee_error_m"])
+        else:
+            ok = [r for r in rows if r[1]["jitter_knee_pelvis"] <= jitter_ratio * net["jitter_knee_pelvis"]]
+            s, _ = min(ok, key=lambda r: r[1]["knee_error_m"]) if ok else min(rows, key=lambda r: r[1]["jitter_knee_pelvis"])
+        chosen[mode] = float(s)
+    return chosen
+
+
+def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: Path | None = None,
+          max_takes: int | None = None, log=print) -> dict:
+    """Train configuration ``name`` and write ``out`` (.onnx) and its .json metadata. Returns the metadata."""
+    spec = CONFIGS[name]
+    cfg = spec["config"]
+    rng = np.random.default_rng(seed)
+    t0 = time.time()
+    files = {part: dataset.split_files(part, data)[:max_takes] for part in dataset.SPLIT}
+    takes = {part: dataset.load_takes(f, log) for part, f in files.items()}
+    for part, ts in takes.items():
+        log(f"{part}: {len(ts)} takes, {sum(t.n_frames for t in ts) / dataset.FPS / 60:.1f} min")
+    train_takes = takes["train"] + ([dataset.mirrored(t) for t in takes["train"]] if spec["mirror"] else [])
+    tr = dataset.stack(train_takes)
+    va = dataset.stack(takes["validation"])
+    y = features.encode_targets(tr.rel_gt, cfg).astype(np.float32)
+
+    x_clean = dataset.take_features(tr, cfg)
+    mean = x_clean.mean(0)
+    std = np.maximum(x_clean.std(0), 1e-3)
+
+    def x_epoch(ep: int) -> np.ndarray:
+        x = dataset.take_features(tr, cfg, augment(tr, rng)) if spec["noise"] and ep % 2 == 1 else x_clean
+        return (x - mean) / std
+
+    sizes = [x_clean.shape[1], *spec["hidden"], y.shape[1]]
+    net = MLP.init(sizes, rng)
+    n_epochs = epochs or spec["epochs"]
+    log(f"training {name}: {sizes}, {tr.sensors.shape[0]} frames, {n_epochs} epochs")
+    losses = train_mse(net, x_epoch, y, _weights(cfg), n_epochs, rng, lr=spec["lr"], log=log)
+
+    var_head = None
+    variance_scale = 1.0
+    if spec["variance_head"]:
+        sens_tr = augment(tr, rng) if spec["noise"] else tr.sensors
+        x_tr = dataset.take_features(tr, cfg, sens_tr)
+        r2 = _residual_sq(net, x_tr, tr, cfg, mean, std, sens_tr)
+        h = net.hidden((x_tr - mean) / std)
+        var_head = train_log_variance(h, r2, epochs=8, rng=rng)
+        sens_va = augment(va, rng) if spec["noise"] else va.sensors
+        x_va = dataset.take_features(va, cfg, sens_va)
+        lv_va = net.hidden((x_va - mean) / std) @ var_head[0] + var_head[1]
+        variance_scale = float(np.mean(_residual_sq(net, x_va, va, cfg, mean, std, sens_va) / np.exp(lv_va)))
+
+    # R from the network's validation error, Q from the training reference's variability.
+    sens_va = augment(va, rng) if spec["noise"] else va.sensors
+    x_va = dataset.take_features(va, cfg, sens_va)
+    rel_va = features.decode_output(net.forward((x_va - mean) / std), features.relative_limbs(sens_va), cfg)
+    r_var = np.maximum(kalman.estimate_r_var(rel_va, va.rel_gt), 1e-6)
+    sigma_a2 = kalman.estimate_sigma_a2([tr.rel_gt[a:b] for a, b in zip(tr.starts[:-1], tr.starts[1:])], dataset.FPS)
+    params = kalman.FilterParams(r_var=r_var, sigma_a2=np.maximum(sigma_a2, 1e-6))
+
+    meta = {
+        "name": name, "format": "sparsepose-model-1", "fps": dataset.FPS, "config": cfg,
+        "layers": sizes, "parameters": int(sum(w.size + b.size for w, b in zip(net.W, net.b))),
+        "training": {"seed": seed, "epochs": n_epochs, "final_loss": float(losses[-1]), "mirror": spec["mirror"],
+                     "noise_augmentation": spec["noise"], "noise_model": NOISE.to_dict() if hasattr(NOISE, "to_dict") else str(NOISE),
+                     "seconds": None},
+        "split": {part: [str(f.relative_to(dataset.data_root() if data is None else data)) for f in fs] for part, fs in files.items()},
+        "split_subjects": dataset.SPLIT_SUBJECTS,
+        "filter": params.to_dict(), "variance_scale": variance_scale,
+        "normalisation": "folded into the ONNX graph (x_mean, x_std initialisers)",
+        "outputs": {"pose": cfg["output"], "log_var": "log rad² per predicted segment and axis" if var_head else None},
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_model = Path(tmp) / "m.onnx"
+        export(tmp_model, net, mean, std, var_head)
+        tmp_model.with_suffix(".json").write_text(json.dumps(meta))
+        model = Model.load(tmp_model)
+        grid = {m: list(STRENGTH_GRID) for m in smoothing.MODES if m != "none"}
+        grid["none"] = [0.0]
+        val_scores = _score_modes(model, takes["validation"], noisy=spec["noise"], seed=seed + 1000, grid=grid)
+        meta["smoothing_defaults"] = tune_strengths(val_scores)
+        log(f"tuned strengths on validation: {meta['smoothing_defaults']}")
+        chosen = {m: [s] for m, s in meta["smoothing_defaults"].items()}
+        meta["metrics"] = {}
+        for noisy in (False, True):
+            sc = _score_modes(model, takes["test"], noisy=noisy, seed=seed + 2000, grid=chosen)
+            meta["metrics"]["noisy" if noisy else "clean"] = {m: v for (m, _), v in sc.items()}
+        meta["metrics"]["test_frames"] = int(sum(t.n_frames for t in takes["test"]))
+    meta["training"]["seconds"] = round(time.time() - t0, 1)
+    export(out, net, mean, std, var_head, doc=f"SparsePose {name} model; metadata in {out.with_suffix('.json').name}")
+    tmp_meta = out.with_suffix(".json.tmp")
+    tmp_meta.write_text(json.dumps(meta, indent=1))
+    tmp_meta.replace(out.with_suffix(".json"))
+    return meta
