@@ -4,15 +4,13 @@ from __future__ import annotations
 import json
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from addon.core import body, features, kalman, sensors, smoothing
+from addon.core import body, evaluation, features, kalman, sensors, smoothing
 from addon.core import rotations as rot
 from addon.core.network import Model
-from addon.core.pipeline import estimate, resmooth
 
 from . import dataset
 from .export_onnx import export
@@ -72,31 +70,14 @@ def _residual_sq(net: MLP, x: np.ndarray, arrays: dataset.Arrays, config: dict, 
     return (r * r).reshape(r.shape[0], -1).astype(np.float32)
 
 
-def _score_modes(model: Model, takes, noisy: bool, seed: int, grid: dict[str, list[float]]) -> dict:
-    """Frame-weighted metrics of every (mode, strength) in ``grid`` on ``takes``."""
-    from addon.core import metrics
-
-    acc: dict[tuple[str, float], list] = {}
-    gt_acc = []
-    for i, t in enumerate(takes):
-        tk = _noisy(t, seed + i) if noisy else t
-        base = estimate(tk, model, mode="none", strength=0.0)
-        gt_acc.append((base.n_frames, metrics.reference_jitter(base.reference_quats, base.reference_offsets_m,
-                                                               base.root_pos_m, base.fps)))
-        for mode, strengths in grid.items():
-            if mode.endswith("_conf") and base.network.variance is None:
-                continue
-            for s in strengths:
-                e = resmooth(base, mode, s)
-                acc.setdefault((mode, float(s)), []).append((e.n_frames, e.metrics))
-    out = {k: metrics.aggregate(v) for k, v in acc.items()}
-    out[("ground_truth", 0.0)] = metrics.aggregate(gt_acc)
+def _score_grid(model: Model, takes, noisy: bool, seed: int, grid: dict[str, list[float]]) -> dict:
+    """Frame-weighted metrics ``{(mode, strength): metrics}`` of every grid point on ``takes``."""
+    variants = [evaluation.Variant(f"{m}@{s}", m, float(s)) for m, ss in grid.items() for s in ss
+                if not (m.endswith("_conf") and not model.has_variance)]
+    res = evaluation.evaluate(takes, model, variants, NOISE if noisy else None, seed)
+    out = {(v.mode, float(v.strength)): res["aggregate"][v.label] for v in variants}
+    out[("ground_truth", 0.0)] = res["aggregate"]["ground_truth"]
     return out
-
-
-def _noisy(take, seed: int):
-    q, valid = sensors.virtual_sensors(take, NOISE, seed=seed)
-    return replace(take, sensor_quats=q, sensor_valid=valid)
 
 
 def tune_strengths(scores: dict, jitter_ratio: float = 0.7) -> dict[str, float]:
@@ -191,13 +172,13 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
         model = Model.load(tmp_model)
         grid = {m: list(STRENGTH_GRID) for m in smoothing.MODES if m != "none"}
         grid["none"] = [0.0]
-        val_scores = _score_modes(model, takes["validation"], noisy=spec["noise"], seed=seed + 1000, grid=grid)
+        val_scores = _score_grid(model, takes["validation"], noisy=spec["noise"], seed=seed + 1000, grid=grid)
         meta["smoothing_defaults"] = tune_strengths(val_scores)
         log(f"tuned strengths on validation: {meta['smoothing_defaults']}")
         chosen = {m: [s] for m, s in meta["smoothing_defaults"].items()}
         meta["metrics"] = {}
         for noisy in (False, True):
-            sc = _score_modes(model, takes["test"], noisy=noisy, seed=seed + 2000, grid=chosen)
+            sc = _score_grid(model, takes["test"], noisy=noisy, seed=seed + 2000, grid=chosen)
             meta["metrics"]["noisy" if noisy else "clean"] = {m: v for (m, _), v in sc.items()}
         meta["metrics"]["test_frames"] = int(sum(t.n_frames for t in takes["test"]))
     meta["training"]["seconds"] = round(time.time() - t0, 1)
