@@ -1,0 +1,29 @@
+"""Find takes in files and folders (recursive), for batch tools."""
+from __future__ import annotations
+
+from pathlib import Path
+
+#: Extensions of takes that carry a full-body reference.
+FULL_BODY = (".bvh", ".amc", ".mvnx")
+#: Every take a user may convert.
+TAKES = FULL_BODY + (".csv",)
+
+
+def collect_files(paths: list[Path], full_body_only: bool = False) -> list[Path]:
+    """Every take file under ``paths`` (files as given, folders recursively), sorted, without duplicates."""
+    exts = FULL_BODY if full_body_only else TAKES
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found += [f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in exts]
+        elif p.exists():
+            found.append(p)
+        else:
+            raise FileNotFoundError(f"{p}: no such file or folder")
+    seen, out = set(), []
+    for f in sorted(found):
+        r = f.resolve()
+        if r not in seen:
+            seen.add(r)
+            out.append(f)
+    return out

@@ -1,0 +1,73 @@
+#!/usr/bin/env python
+"""Score full-body takes: each becomes virtual sensors, runs through the network and every smoothing mode.
+
+    .venv/bin/python scripts/evaluate.py ../shared/data/cmu_bvh --json eval.json [--model M.onnx] [--plots DIR] [--noisy]
+
+PATH are files or folders (recursive) of BVH, ASF/AMC, MVNX (or DeepMimic) takes. Prints a
+table and writes JSON with frame-weighted aggregates and per-take rows.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from addon.core import evaluation, report, sensors  # noqa: E402
+from addon.core.network import Model  # noqa: E402
+from addon.core.readers import read_take  # noqa: E402
+from addon.core.readers.discover import collect_files  # noqa: E402
+
+COLUMNS = ("knee_error_m", "mpjpe_m", "sip_deg", "angle_deg", "jitter_knee_world", "jitter_knee_pelvis", "lag_frames")
+
+
+def table(aggregate: dict) -> str:
+    head = f"{'mode':<14}" + "".join(f"{c:>20}" for c in COLUMNS)
+    lines = [head, "-" * len(head)]
+    for label, m in aggregate.items():
+        lines.append(f"{label:<14}" + "".join(f"{m[c]:>20.4g}" if c in m else f"{'':>20}" for c in COLUMNS))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("paths", nargs="+", type=Path)
+    p.add_argument("--json", type=Path, required=True, help="write the results here")
+    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped one)")
+    p.add_argument("--plots", type=Path, default=None, help="write a knee-error PNG per take into this folder")
+    p.add_argument("--noisy", action="store_true", help="add the realistic sensor-noise model to the virtual sensors")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    model = Model.load(args.model)
+    files = collect_files(args.paths, full_body_only=True)
+    if not files:
+        p.error("no BVH, ASF/AMC or MVNX takes found in " + ", ".join(map(str, args.paths)))
+    takes = [read_take(f) for f in files]
+    noise = sensors.NoiseModel() if args.noisy else None
+    result, ests = evaluation.evaluate(takes, model, noise=noise, seed=args.seed, keep_estimates=True)
+    out = {"model": model.path.name, "fps": model.fps, "noise": noise is not None, **result}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.json.with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=1))
+    os.replace(tmp, args.json)
+    print(f"{len(takes)} takes, {sum(r['frames'] for r in result['takes'])} frames at {model.fps:g} Hz, model {model.path.name}"
+          f"{', noisy sensors' if noise else ''}")
+    print(table(result["aggregate"]))
+    if args.plots:
+        args.plots.mkdir(parents=True, exist_ok=True)
+        for take, est in zip(takes, ests):
+            smooth = "rts_conf" if "rts_conf" in est else "rts"
+            series = {"network": evaluation.knee_error_series(est["none"]),
+                      "Kalman": evaluation.knee_error_series(est["kalman"]),
+                      smooth: evaluation.knee_error_series(est[smooth])}
+            report.knee_error_plot(args.plots / f"{take.name}.png", model.fps, series, f"{take.name}: knee error")
+        print(f"plots in {args.plots}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
