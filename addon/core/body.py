@@ -54,14 +54,14 @@ MIRROR: np.ndarray = np.array(
     [INDEX[n.replace("Left", "#").replace("Right", "Left").replace("#", "Right")] for n in SEGMENTS]
 )
 
-#: Where each segment points in the T-pose (its bone direction), in the core frame.
+#: Where each segment points in the T-pose (its bone direction), in the core frame (feet forward).
 TPOSE_DIRECTIONS: np.ndarray = np.array(
     [
         (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1),
         (-1, 0, 0), (-1, 0, 0), (-1, 0, 0), (-1, 0, 0),
         (1, 0, 0), (1, 0, 0), (1, 0, 0), (1, 0, 0),
-        (0, 0, -1), (0, 0, -1), (0, 0, -1), (0, -1, 0),
-        (0, 0, -1), (0, 0, -1), (0, 0, -1), (0, -1, 0),
+        (0, 0, -1), (0, 0, -1), (0, -1, 0), (0, -1, 0),
+        (0, 0, -1), (0, 0, -1), (0, -1, 0), (0, -1, 0),
     ],
     dtype=float,
 )

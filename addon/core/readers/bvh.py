@@ -1,0 +1,304 @@
+"""BVH reader: any hierarchy, per-joint CHANNELS (3 or 6, position channels on any joint), End Sites.
+
+The skeleton convention is detected from the whole joint set (:mod:`.skeleton_maps`), or a
+user mapping is given. Frame 0 is **dropped** for the conventions that put a synthetic pose
+there: cgspeed MotionBuilder- and Daz-friendly conversions (a synthetic T-pose) and every
+CC_Base take (a prepended T-pose, not even consistent between takes). For cgspeed
+3dsMax-friendly files frame 0 is dropped only when it is a jump away from frame 1
+(``meta["dropped_first_frame"]`` says what happened).
+
+Root (and any joint) translation: position channels give the joint's translation from its
+parent *in place of* its OFFSET, except when the OFFSET is non-zero and the channels stay
+near zero over the take on that axis (CC_Base exports: OFFSET 105 cm up, channel ≈ 0): then
+the channel is added to the OFFSET on that axis.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import rotations as rot
+from ..retarget import SourceMotion, retarget
+from ..take import Take, TakeError
+from . import skeleton_maps as maps
+from .units import resolve_units
+
+
+@dataclass
+class BvhJoint:
+    name: str
+    parent: int
+    offset: np.ndarray
+    channels: list[str] = field(default_factory=list)
+    end_site: np.ndarray | None = None
+    line: int = 0
+
+
+@dataclass
+class BvhFile:
+    """The parsed file: joints in file (topological) order, frame time and the raw channel matrix ``[F, C]``."""
+
+    joints: list[BvhJoint]
+    frame_time: float
+    data: np.ndarray
+    path: str
+
+
+_VALID_CHANNELS = {"Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"}
+
+
+def parse_bvh(path: str | Path) -> BvhFile:
+    """Parse a BVH file (hierarchy + motion) into a :class:`BvhFile`; bad input → :class:`TakeError`."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise TakeError(f"cannot read the file ({exc})", path) from None
+    lines = text.splitlines()
+    joints: list[BvhJoint] = []
+    stack: list[int] = []  # open joints (−1 marks an End Site block)
+    pending: tuple[str, int] | None = None  # (kind, line) of a ROOT/JOINT/End Site awaiting '{'
+    motion_line = None
+    i = 0
+    if not lines or lines[0].strip().upper() != "HIERARCHY":
+        raise TakeError("not a BVH file (expected 'HIERARCHY' on the first line)", path, line=1)
+    i = 1
+    while i < len(lines):
+        raw = lines[i].strip()
+        ln = i + 1
+        i += 1
+        if not raw:
+            continue
+        tok = raw.split()
+        key = tok[0]
+        if key in ("ROOT", "JOINT"):
+            if len(tok) < 2:
+                raise TakeError(f"{key} without a name", path, line=ln)
+            if key == "JOINT" and not stack:
+                raise TakeError("JOINT outside of any ROOT block", path, line=ln)
+            parent = stack[-1] if stack else -1
+            if parent == -1 and stack:
+                raise TakeError("JOINT inside an End Site block", path, line=ln)
+            joints.append(BvhJoint(" ".join(tok[1:]), parent, np.zeros(3), line=ln))
+            pending = ("joint", len(joints) - 1)
+        elif key == "End":
+            if not stack or stack[-1] < 0:
+                raise TakeError("End Site outside of a joint", path, line=ln)
+            pending = ("end", stack[-1])
+        elif key == "{":
+            if pending is None:
+                raise TakeError("unexpected '{'", path, line=ln)
+            stack.append(pending[1] if pending[0] == "joint" else -1 - pending[1])
+            pending = None
+        elif key == "}":
+            if not stack:
+                raise TakeError("unbalanced '}'", path, line=ln)
+            stack.pop()
+        elif key == "OFFSET":
+            try:
+                off = np.array([float(t) for t in tok[1:4]])
+            except ValueError:
+                off = np.zeros(0)
+            if off.shape != (3,) or not np.isfinite(off).all():
+                raise TakeError(f"OFFSET needs three numbers, got {' '.join(tok[1:])!r}", path, line=ln)
+            if not stack:
+                raise TakeError("OFFSET outside of a joint", path, line=ln)
+            if stack[-1] >= 0:
+                joints[stack[-1]].offset = off
+            else:
+                j = -1 - stack[-1]
+                if joints[j].end_site is None:
+                    joints[j].end_site = off
+        elif key == "CHANNELS":
+            if not stack or stack[-1] < 0:
+                raise TakeError("CHANNELS outside of a joint", path, line=ln)
+            try:
+                n = int(tok[1])
+            except (IndexError, ValueError):
+                raise TakeError("CHANNELS needs a count", path, line=ln) from None
+            ch = tok[2:]
+            if len(ch) != n or not set(ch) <= _VALID_CHANNELS:
+                raise TakeError(
+                    f"CHANNELS {n} expects {n} names among X/Y/Z position/rotation, got {' '.join(ch)!r}", path, line=ln
+                )
+            joints[stack[-1]].channels = ch
+        elif key == "MOTION":
+            if stack:
+                raise TakeError("MOTION before the hierarchy was closed (missing '}')", path, line=ln)
+            motion_line = ln
+            break
+        else:
+            raise TakeError(f"unexpected {key!r} in the hierarchy", path, line=ln)
+    if motion_line is None:
+        raise TakeError("no MOTION section (the file is truncated or not a BVH file)", path, line=len(lines))
+    if not joints:
+        raise TakeError("the hierarchy has no joints", path)
+
+    def header(idx: int, label: str) -> str:
+        if idx >= len(lines) or not lines[idx].strip().lower().startswith(label.lower()):
+            raise TakeError(f"expected '{label}' after MOTION", path, line=idx + 1)
+        return lines[idx].split(":", 1)[1].strip()
+
+    try:
+        n_frames = int(header(i, "Frames:"))
+    except ValueError:
+        raise TakeError("'Frames:' needs an integer", path, line=i + 1) from None
+    try:
+        frame_time = float(header(i + 1, "Frame Time:"))
+    except ValueError:
+        raise TakeError("'Frame Time:' needs a number of seconds", path, line=i + 2) from None
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise TakeError(f"'Frame Time:' must be positive, got {frame_time}", path, line=i + 2)
+    if n_frames <= 0:
+        raise TakeError(f"the take has no frames ('Frames: {n_frames}', expected at least one)", path, line=i + 1)
+    first = i + 2
+    n_ch = sum(len(j.channels) for j in joints)
+    body_lines = [ln for ln in lines[first:] if ln.strip()]
+    try:
+        flat = np.array(" ".join(body_lines).split(), dtype=float)
+    except ValueError:
+        flat = None
+    if flat is None or flat.size != n_frames * n_ch or not np.isfinite(flat).all():
+        _locate_bad_row(lines, first, n_frames, n_ch, path)
+    data = flat.reshape(n_frames, n_ch)
+    return BvhFile(joints, frame_time, data, str(path))
+
+
+def _locate_bad_row(lines: list[str], first: int, n_frames: int, n_ch: int, path) -> None:
+    """Find and report the first bad motion line (error path only: a loop over lines is fine here)."""
+    row = 0
+    for k in range(first, len(lines)):
+        s = lines[k].strip()
+        if not s:
+            continue
+        tok = s.split()
+        if len(tok) != n_ch:
+            raise TakeError(f"frame {row} has {len(tok)} values (expected {n_ch}, one per channel)", path, line=k + 1)
+        try:
+            vals = np.array(tok, dtype=float)
+        except ValueError:
+            bad = next(t for t in tok if not _is_float(t))
+            raise TakeError(f"frame {row}: {bad!r} is not a number", path, line=k + 1) from None
+        if not np.isfinite(vals).all():
+            raise TakeError(f"frame {row} contains NaN or infinite values (expected finite numbers)", path, line=k + 1)
+        row += 1
+    if row < n_frames:
+        raise TakeError(f"the file is truncated: {row} frames of motion, the header says {n_frames}", path,
+                        line=len(lines))
+    raise TakeError(f"{row} frames of motion, the header says {n_frames}", path, line=len(lines))
+
+
+def _is_float(t: str) -> bool:
+    try:
+        float(t)
+        return True
+    except ValueError:
+        return False
+
+
+def bvh_motion(bvh: BvhFile) -> SourceMotion:
+    """Global joint rotations and positions of every frame (vectorised over frames, a loop over joints)."""
+    joints = bvh.joints
+    n_frames = bvh.data.shape[0]
+    n = len(joints)
+    g_rot = np.empty((n_frames, n, 4))
+    g_pos = np.empty((n_frames, n, 3))
+    rest = np.zeros((n, 3))
+    col = 0
+    for j, jt in enumerate(joints):
+        block = bvh.data[:, col:col + len(jt.channels)]
+        col += len(jt.channels)
+        rot_idx = [k for k, c in enumerate(jt.channels) if c.endswith("rotation")]
+        pos_idx = {c[0]: k for k, c in enumerate(jt.channels) if c.endswith("position")}
+        if rot_idx:
+            order = "".join(jt.channels[k][0] for k in rot_idx)
+            local = rot.from_euler(np.radians(block[:, rot_idx]), order)
+        else:
+            local = rot.identity((n_frames,))
+        trans = np.broadcast_to(jt.offset, (n_frames, 3)).copy()
+        if pos_idx:
+            p = np.zeros((n_frames, 3))
+            for a, k in pos_idx.items():
+                p[:, "XYZ".index(a)] = block[:, k]
+            for a in pos_idx:
+                ax = "XYZ".index(a)
+                off = jt.offset[ax]
+                add = abs(off) > 1e-6 and abs(np.median(p[:, ax])) < 0.25 * abs(off)
+                trans[:, ax] = p[:, ax] + (off if add else 0.0)
+        if jt.parent < 0:
+            g_rot[:, j] = local
+            g_pos[:, j] = trans
+            rest[j] = jt.offset
+        else:
+            g_rot[:, j] = rot.multiply(g_rot[:, jt.parent], local)
+            g_pos[:, j] = g_pos[:, jt.parent] + rot.rotate(g_rot[:, jt.parent], trans)
+            rest[j] = rest[jt.parent] + jt.offset
+    end_sites = {j: rest[j] + jt.end_site for j, jt in enumerate(joints) if jt.end_site is not None}
+    return SourceMotion(
+        names=[jt.name for jt in joints], parents=[jt.parent for jt in joints], rest_pos=rest,
+        rest_rot=rot.identity((n,)), rot=g_rot, pos=g_pos, end_sites=end_sites,
+    )
+
+
+def _first_frame_is_jump(motion: SourceMotion, rot_joints: list[int]) -> bool:
+    """True when frame 0 is far from frame 1 compared with the usual frame-to-frame change."""
+    if motion.rot.shape[0] < 4:
+        return False
+    q = motion.rot[:, rot_joints]
+    step = rot.angle_between(q[1:], q[:-1]).max(axis=1)
+    return bool(step[0] > np.radians(10.0) and step[0] > 5.0 * np.median(step[1:]))
+
+
+def read_bvh(path: str | Path, *, mapping=None, units=None) -> Take:
+    """Read a BVH file → :class:`Take` (``segment_quats [F, 23, 4]``, ``root_pos_m [F, 3]``, ``offsets_m [23, 3]``).
+
+    ``mapping``: a dict or a mapping file (JSON/TOML) for skeletons not in :mod:`.skeleton_maps`;
+    ``units``: metres per unit or "m"/"cm"/"mm"/"in"/"cmu" (default: from the convention, else guessed).
+    """
+    path = Path(path)
+    bvh = parse_bvh(path)
+    motion = bvh_motion(bvh)
+    conv_key, table = resolve_mapping(motion.names, mapping, path)
+    conv = maps.CONVENTIONS.get(conv_key, {})
+    drop = conv.get("drop_first_frame", False)
+    rj = [motion.index(r if isinstance(r, str) else r[0]) for k, r in table.items() if not k.startswith("__")]
+    if drop == "auto":
+        drop = _first_frame_is_jump(motion, rj)
+    if drop and motion.rot.shape[0] > 1:
+        motion.rot, motion.pos = motion.rot[1:], motion.pos[1:]
+    elif drop:
+        raise TakeError("the take has only its synthetic frame 0 (expected motion frames after it)", path)
+    units_m, units_src = resolve_units(units, table.get("__units__"), conv.get("units_m"), motion, table)
+    meta = {
+        "format": "bvh", "convention": conv_key, "convention_label": conv.get("label", "user mapping"),
+        "units": units_src, "dropped_first_frame": bool(drop), "frame_time_s": bvh.frame_time,
+        "joints": len(motion.names), "root_joint": motion.names[0],
+    }
+    take = retarget(motion, table, units_m=units_m, fps=1.0 / bvh.frame_time, name=path.stem, source=str(path),
+                    meta=meta)
+    return take.validate()
+
+
+def resolve_mapping(names: list[str], mapping, path) -> tuple[str, dict]:
+    """(convention key or "user", mapping table) for a joint set; unknown skeletons → :class:`TakeError`."""
+    if mapping is not None:
+        table = maps.load_mapping_file(mapping) if isinstance(mapping, (str, Path)) else maps.parse_mapping(mapping)
+        missing = maps.missing_required(table, names)
+        if missing:
+            raise TakeError(f"the mapping cannot provide these MVN segments: {', '.join(missing)} "
+                            "(expected each to name a joint of this file)", path)
+        return "user", table
+    key = maps.detect_convention(names)
+    if key is None:
+        best = min(maps.CONVENTIONS, key=lambda k: len(maps.missing_required(maps.CONVENTIONS[k]["map"], names)))
+        missing = maps.missing_required(maps.CONVENTIONS[best]["map"], names)
+        if not missing:
+            missing = [s for s, r in maps.CONVENTIONS[best]["map"].items()
+                       if not set((r,) if isinstance(r, str) else r) <= set(names)]
+        raise TakeError(
+            "unknown skeleton: could not map the MVN segments " + ", ".join(missing or ["(signature joints absent)"])
+            + f" (closest known convention: {maps.CONVENTIONS[best]['label']}); give a mapping file"
+            " (JSON or TOML: MVN segment = source joint name)", path)
+    return key, dict(maps.CONVENTIONS[key]["map"])
