@@ -1,0 +1,144 @@
+"""Samples from several ports → body frames, by device time (Xbus) or one line per frame (line protocol)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .types import Packet
+
+N_SENSORS = 5
+
+
+@dataclass(slots=True)
+class Frame:
+    """One body frame of sensor samples.
+
+    time_s: device time on the common timeline (s). quats ``[5, 4]`` sensor → world, w first
+    (identity where invalid). valid ``[5]`` bool. host_first / host_last: ``time.monotonic()``
+    of the earliest / latest sample read (s). seq: the line protocol's sequence number (or None).
+    """
+
+    time_s: float
+    quats: np.ndarray
+    valid: np.ndarray
+    host_first: float
+    host_last: float
+    seq: int | None = None
+    host_times: np.ndarray | None = None  # [5] read time per sensor (nan where missing)
+
+
+def frame_from_packet(pkt: Packet, n_sensors: int = N_SENSORS) -> Frame:
+    """A line-protocol packet already is a frame: sensors left out are invalid."""
+    q = np.zeros((n_sensors, 4))
+    q[:, 0] = 1.0
+    valid = np.zeros(n_sensors, bool)
+    if len(pkt.sensors):
+        q[pkt.sensors] = pkt.quats
+        valid[pkt.sensors] = True
+    t = pkt.device_time_s if pkt.device_time_s is not None else pkt.host_time
+    host = np.where(valid, pkt.host_time, np.nan)
+    return Frame(float(t), q, valid, pkt.host_time, pkt.host_time, pkt.seq, host)
+
+
+class _Open:
+    __slots__ = ("time", "quats", "valid", "host_first", "host_last", "host")
+
+    def __init__(self, time: float, n: int, host: float):
+        self.time = time
+        self.quats = np.zeros((n, 4))
+        self.quats[:, 0] = 1.0
+        self.valid = np.zeros(n, bool)
+        self.host_first = host
+        self.host_last = host
+        self.host = np.full(n, np.nan)
+
+
+class FrameAssembler:
+    """Groups one-sensor samples (one MTi per port) into frames by device time.
+
+    Each sensor's device clock is mapped onto the first sensor's timeline by a whole number of
+    sample periods, estimated from host arrival times at the sensor's first sample (0 for
+    synchronised devices, so their SampleTimeFine values match exactly). Samples within half a
+    period of an open frame join it. A frame is emitted, in time order, once every connected
+    sensor (``expected`` at the start, until its port reports down) has contributed or has moved past it, or ``timeout_s`` after its first sample
+    (missing sensors invalid). Late samples (older than the last emitted frame) are counted in
+    :attr:`late` and dropped.
+    """
+
+    def __init__(self, rate_hz: float = 100.0, timeout_s: float = 0.1, n_sensors: int = N_SENSORS,
+                 expected: list[int] | None = None):
+        self.n = n_sensors
+        self.period = 1.0 / float(rate_hz)
+        self.timeout_s = float(timeout_s)
+        self.connected = np.zeros(n_sensors, bool)
+        self.connected[list(range(n_sensors)) if expected is None else expected] = True
+        self.late = 0
+        self.incomplete = 0  # frames emitted by the timeout while a connected sensor was missing
+        self._offset: list[float | None] = [None] * n_sensors
+        self._latest = np.full(n_sensors, -np.inf)
+        self._ref: float | None = None  # device − host of the first sensor seen
+        self._open: list[_Open] = []
+        self._last_emitted = -np.inf
+
+    def set_connected(self, sensor: int, connected: bool) -> None:
+        """Mark a sensor's port up or down; a returning sensor gets its clock offset again."""
+        self.connected[sensor] = connected
+        if not connected:
+            self._offset[sensor] = None
+            self._latest[sensor] = -np.inf
+
+    def add(self, sensor: int, device_time_s: float | None, quat: np.ndarray, host_time: float) -> None:
+        """One sample of ``sensor`` at ``device_time_s`` (host time when the device sends none)."""
+        t_dev = host_time if device_time_s is None else device_time_s
+        if self._offset[sensor] is None:
+            d = t_dev - host_time
+            if self._ref is None:
+                self._ref = d
+            self._offset[sensor] = round((d - self._ref) / self.period) * self.period
+            self.connected[sensor] = True
+        t = t_dev - self._offset[sensor]
+        half = 0.5 * self.period
+        self._latest[sensor] = max(self._latest[sensor], t)
+        if t <= self._last_emitted + half:
+            self.late += 1
+            return
+        slot = None
+        for f in self._open:
+            if abs(f.time - t) < half and not f.valid[sensor]:
+                slot = f
+                break
+        if slot is None:
+            slot = _Open(t, self.n, host_time)
+            self._open.append(slot)
+            self._open.sort(key=lambda f: f.time)
+        slot.quats[sensor] = quat
+        slot.valid[sensor] = True
+        slot.host[sensor] = host_time
+        slot.host_first = min(slot.host_first, host_time)
+        slot.host_last = max(slot.host_last, host_time)
+
+    def add_packet(self, pkt: Packet, sensor: int) -> None:
+        """An Xbus packet from the port bound to ``sensor``."""
+        if len(pkt.quats):
+            self.add(sensor, pkt.device_time_s, pkt.quats[0], pkt.host_time)
+
+    def poll(self, now: float) -> list[Frame]:
+        """Frames that are complete or timed out, oldest first."""
+        out: list[Frame] = []
+        half = 0.5 * self.period
+        while self._open:
+            f = self._open[0]
+            waiting = self.connected & ~f.valid & (self._latest <= f.time + half)
+            if waiting.any():
+                if now - f.host_first < self.timeout_s:
+                    break
+                self.incomplete += 1
+            self._open.pop(0)
+            self._last_emitted = f.time
+            out.append(Frame(f.time, f.quats, f.valid, f.host_first, f.host_last, None, f.host))
+        return out
+
+    def flush(self) -> list[Frame]:
+        """Everything still open, as it is (for stop)."""
+        return self.poll(float("inf"))

@@ -1,0 +1,125 @@
+"""Sensor-to-segment calibration from a held pose, and the heading reset.
+
+A segment's global orientation from its sensor (core frame, Z up, body facing −Y)::
+
+    q_seg = q_heading ⊗ q_sensor ⊗ q_offset,   q_offset = (q_heading ⊗ q̄_sensor)⁻¹ ⊗ q_pose_segment
+
+``q̄_sensor`` is the mean sensor orientation over the held pose (N-pose or T-pose, ~2 s) and
+``q_pose_segment`` the segment's orientation in that pose from the body model (T-pose: identity;
+N-pose: upper arms and forearms rotated ±90° about the forward axis so the arms hang down), so
+the armature matches the pose exactly at calibration.
+
+``q_heading`` turns the sensors' world (ENU) about Z so that the subject faces −Y: it removes the
+heading of the pelvis sensor (its twist about the vertical) at calibration time. The pelvis
+sensor's mounting therefore defines "forward": wear it on the lower back with its +X axis to
+the subject's left (sensor −Y forward), or pass ``heading_offset_deg`` for another mounting.
+:meth:`Calibration.reset_heading` removes the current pelvis heading later (drift, turning).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import body
+from .. import rotations as rot
+
+POSES = ("npose", "tpose")
+
+
+def pose_segments(pose: str) -> np.ndarray:
+    """Orientations ``[5, 4]`` of the sensor segments (:data:`body.SENSORS` order) in ``pose``."""
+    if pose not in POSES:
+        raise ValueError(f"unknown calibration pose {pose!r} (expected one of {', '.join(POSES)})")
+    q = rot.identity((len(body.SENSORS),))
+    if pose == "npose":
+        fwd = body.FORWARD
+        down = np.array([0.0, 0.0, -1.0])
+        for name, side in (("LeftForeArm", body.LEFT), ("RightForeArm", -body.LEFT)):
+            # the rotation about the forward axis that takes the T-pose arm direction (±X) to −Z
+            angle = np.sign(np.dot(np.cross(side, down), fwd)) * 0.5 * np.pi
+            q[body.SENSORS.index(name)] = rot.from_axis_angle(fwd, angle)
+    return q
+
+
+def mean_quat(q: np.ndarray) -> np.ndarray:
+    """Average rotation of ``q [N, 4]`` (Markley: the principal eigenvector of Σ q qᵀ), w ≥ 0."""
+    q = np.asarray(q, dtype=float)
+    m = np.einsum("ni,nj->ij", q, q)
+    vals, vecs = np.linalg.eigh(m)
+    return rot.canonical(vecs[:, int(np.argmax(vals))])
+
+
+def heading_twist(q: np.ndarray) -> np.ndarray:
+    """The twist of ``q [..., 4]`` about world Z (swing-twist decomposition), unit, w ≥ 0."""
+    q = np.asarray(q, dtype=float)
+    t = np.zeros(q.shape)
+    t[..., 0] = q[..., 0]
+    t[..., 3] = q[..., 3]
+    return rot.canonical(rot.normalize(t))
+
+
+@dataclass
+class Calibration:
+    """Offsets ``[5, 4]`` (sensor → segment) and the heading rotation ``[4]`` (world → core)."""
+
+    offsets: np.ndarray = field(default_factory=lambda: rot.identity((len(body.SENSORS),)))
+    heading: np.ndarray = field(default_factory=rot.identity)
+    pose: str = "none"
+    n_samples: int = 0
+    spread_deg: np.ndarray | None = None  # [5] how still each sensor was (rms angle from the mean)
+
+    @property
+    def is_identity(self) -> bool:
+        return self.pose == "none"
+
+    def apply(self, sensor_quats: np.ndarray) -> np.ndarray:
+        """Calibrated global segment orientations ``[..., 5, 4]`` from raw sensor orientations."""
+        q = rot.multiply(self.heading, np.asarray(sensor_quats, float))
+        return rot.multiply(q, self.offsets)
+
+    def reset_heading(self, segment_quats: np.ndarray, pelvis_valid: bool = True) -> None:
+        """Turn the world so the current calibrated pelvis ``segment_quats [5, 4]`` faces −Y again."""
+        if pelvis_valid:
+            self.heading = rot.normalize(rot.multiply(rot.conjugate(heading_twist(segment_quats[0])), self.heading))
+
+    def to_dict(self) -> dict:
+        """JSON-able form (stored beside a take)."""
+        return {
+            "pose": self.pose, "n_samples": int(self.n_samples),
+            "sensors": list(body.SENSORS),
+            "offsets_wxyz": np.round(self.offsets, 9).tolist(),
+            "heading_wxyz": np.round(self.heading, 9).tolist(),
+            "spread_deg": None if self.spread_deg is None else np.round(self.spread_deg, 3).tolist(),
+            "formula": "q_segment = q_heading * q_sensor * q_offset (w-first, core frame Z up, body faces -Y)",
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Calibration":
+        spread = d.get("spread_deg")
+        return cls(np.asarray(d["offsets_wxyz"], float), np.asarray(d["heading_wxyz"], float),
+                   d.get("pose", "none"), int(d.get("n_samples", 0)),
+                   None if spread is None else np.asarray(spread, float))
+
+
+def calibrate(sensor_quats: np.ndarray, valid: np.ndarray, pose: str = "npose",
+              heading_offset_deg: float = 0.0, reset_heading: bool = True) -> Calibration:
+    """Calibration from raw samples ``[N, 5, 4]`` held in ``pose``, ``valid [N, 5]``.
+
+    Raises ValueError naming the sensors with no valid sample.
+    """
+    q = np.asarray(sensor_quats, float)
+    valid = np.asarray(valid, bool)
+    missing = [body.SENSORS[i] for i in range(q.shape[1]) if not valid[:, i].any()]
+    if missing:
+        raise ValueError(f"no valid sample during calibration from: {', '.join(missing)}")
+    mean = np.stack([mean_quat(q[valid[:, i], i]) for i in range(q.shape[1])])
+    spread = np.array([np.degrees(np.sqrt(np.mean(rot.angle_between(q[valid[:, i], i], mean[i]) ** 2)))
+                       for i in range(q.shape[1])])
+    heading = rot.identity()
+    if reset_heading:
+        heading = rot.conjugate(heading_twist(mean[0]))
+        if heading_offset_deg:
+            heading = rot.multiply(rot.from_axis_angle(body.UP, np.radians(heading_offset_deg)), heading)
+    offsets = rot.multiply(rot.conjugate(rot.multiply(heading, mean)), pose_segments(pose))
+    return Calibration(rot.normalize(offsets), rot.normalize(heading), pose, int(valid.all(1).sum()), spread)

@@ -1,0 +1,126 @@
+"""The SparsePose line protocol for DIY rigs: one port, up to five sensors (docs/line_protocol.md).
+
+    $SPQ,<seq>,<t_us>,<id>,<w>,<x>,<y>,<z>[,<id>,<w>,<x>,<y>,<z> ...]*<HH>\\r\\n
+
+``seq`` u16 (wraps at 65536), ``t_us`` device time in µs, u32 (wraps at 2³², ESP32 ``micros()``),
+``id`` the sensor index in :data:`body.SENSORS` order (0 Pelvis, 1 LeftLowerLeg, 2 RightLowerLeg,
+3 LeftForeArm, 4 RightForeArm), ``w, x, y, z`` a w-first unit quaternion (sensor → world, Z up),
+``HH`` the NMEA checksum: XOR of every byte strictly between ``$`` and ``*``, two hex digits.
+A sensor that has no fresh sample is left out of the line.
+
+The decoder never raises on wire bytes: damaged lines are counted and dropped; a quaternion
+that is not finite or not of unit norm drops only that sensor (counted as damaged).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .types import DecodeStats, Packet, SeqTracker, Unwrap, quat_ok
+
+TALKER = b"SPQ"
+N_SENSORS = 5
+#: A line longer than this without a newline is garbage.
+MAX_LINE = 1024
+
+
+def nmea_checksum(body: bytes) -> int:
+    """XOR of all bytes of ``body`` (the text strictly between ``$`` and ``*``)."""
+    if not body:
+        return 0
+    return int(np.bitwise_xor.reduce(np.frombuffer(body, np.uint8)))
+
+
+def encode_line(seq: int, t_us: int, sensors, quats, decimals: int = 5) -> bytes:
+    """One line for sensors ``[K]`` (ids) with quaternions ``[K, 4]`` (w first)."""
+    q = np.asarray(quats, dtype=float).reshape(-1, 4)
+    fmt = f"{{:.{decimals}f}}"
+    parts = [TALKER.decode(), str(int(seq) & 0xFFFF), str(int(t_us) & 0xFFFFFFFF)]
+    for sid, row in zip(sensors, q):
+        parts.append(str(int(sid)))
+        parts.extend(fmt.format(v) for v in row)
+    body = ",".join(parts).encode("ascii")
+    return b"$" + body + b"*%02X\r\n" % nmea_checksum(body)
+
+
+def line_size(n_sensors: int = N_SENSORS, decimals: int = 5) -> int:
+    """Typical bytes per line (for bandwidth checks): ``$SPQ,65535,4294967295`` + sensors + ``*HH\\r\\n``."""
+    return 21 + n_sensors * (2 + 4 * (decimals + 4)) + 5
+
+
+class LineDecoder:
+    """Byte stream → :class:`~.types.Packet` per valid line."""
+
+    def __init__(self):
+        self.stats = DecodeStats()
+        self._buf = bytearray()
+        self._seq = SeqTracker()
+        self._time = Unwrap(1 << 32)
+
+    def feed(self, data: bytes, host_time: float = 0.0) -> list[Packet]:
+        """Decode the complete lines ``data`` finishes (a partial line waits for the next call)."""
+        self.stats.bytes += len(data)
+        buf = self._buf
+        buf += data
+        out: list[Packet] = []
+        end = buf.rfind(b"\n")
+        if end < 0:
+            if len(buf) > MAX_LINE:
+                self.stats.resyncs += 1
+                keep = buf.rfind(b"$")
+                del buf[:keep if keep > 0 else len(buf)]
+            return out
+        lines = bytes(buf[:end]).split(b"\n")
+        del buf[:end + 1]
+        for line in lines:
+            pkt = self._line(line, host_time)
+            if pkt is not None:
+                out.append(pkt)
+        return out
+
+    def _line(self, line: bytes, host_time: float) -> Packet | None:
+        start = line.rfind(b"$")
+        if start < 0:
+            if line.strip():
+                self.stats.resyncs += 1
+            return None
+        if line[:start].strip():
+            self.stats.resyncs += 1
+        text = line[start + 1:].rstrip(b"\r")
+        star = len(text) - 3
+        if star < 0 or text[star:star + 1] != b"*":
+            self.stats.damaged += 1
+            return None
+        body = text[:star]
+        try:
+            want = int(text[star + 1:], 16)
+        except ValueError:
+            self.stats.damaged += 1
+            return None
+        if nmea_checksum(body) != want:
+            self.stats.damaged += 1
+            return None
+        return self._fields(body.split(b","), host_time)
+
+    def _fields(self, f: list[bytes], host_time: float) -> Packet | None:
+        if f[0] != TALKER or len(f) < 3 or (len(f) - 3) % 5:
+            self.stats.damaged += 1
+            return None
+        try:
+            seq, t_us = int(f[1]), int(f[2])
+            ids = [int(x) for x in f[3::5]]
+            vals = np.array([float(x) for i, x in enumerate(f[3:]) if i % 5], dtype=float).reshape(-1, 4)
+        except ValueError:
+            self.stats.damaged += 1
+            return None
+        if not (0 <= seq <= 0xFFFF and 0 <= t_us <= 0xFFFFFFFF) or len(set(ids)) != len(ids) \
+                or any(not 0 <= i < N_SENSORS for i in ids):
+            self.stats.damaged += 1
+            return None
+        keep = [k for k in range(len(ids)) if quat_ok(vals[k])]
+        self.stats.damaged += len(ids) - len(keep)
+        self.stats.packets += 1
+        self.stats.dropped += self._seq.update(seq)
+        q = vals[keep]
+        if len(keep):
+            q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        return Packet(seq, self._time(t_us) * 1e-6, np.array([ids[k] for k in keep], dtype=int), q, host_time)

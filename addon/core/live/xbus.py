@@ -1,0 +1,326 @@
+"""Xsens MTi Xbus framing and MTData2 items (method.md §6): decoder and encoder.
+
+Frame: ``FA | BID | MID | LEN | [EXTLEN_hi EXTLEN_lo] | DATA | CS``; the byte sum after the
+preamble, checksum included, is 0 mod 256. MTData2 (MID 0x36) is a run of items
+``XDI u16 | size u8 | data``, all big-endian.
+
+Coordinates: the Quaternion item (0x2010 + format bits) rotates the sensor frame into the
+device's local frame (ENU, NED or NWU). The decoder returns every quaternion in ENU
+(``q_enu = C ⊗ q_local``); ENU is used as the SparsePose core world frame (Z up) for every
+sensor. Heading (which way the subject faces) is removed later by the calibration's heading
+reset, and any constant change of the sensor-fixed frame is absorbed by the sensor-to-segment
+offset, so only the world frame has to agree between sensors.
+
+The decoder never raises on wire bytes: damaged, truncated and out-of-range data is counted
+in :class:`~.types.DecodeStats` and dropped.
+"""
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from .types import DecodeStats, Packet, SeqTracker, quat_ok
+
+PREAMBLE = 0xFA
+BID_MASTER = 0xFF
+MID_MTDATA2 = 0x36
+MID_ERROR = 0x42
+MID_GOTO_CONFIG = 0x30
+MID_GOTO_MEASUREMENT = 0x10
+MID_SET_OUTPUT_CONFIGURATION = 0xC0
+HEADER = b"\xfa\xff"
+#: Larger payloads are treated as damage (the official maximum is 8185; MTData2 stays far below).
+MAX_PAYLOAD = 2048
+
+XDI_PACKET_COUNTER = 0x1020
+XDI_SAMPLE_TIME_FINE = 0x1060
+XDI_SAMPLE_TIME_COARSE = 0x1070
+XDI_QUATERNION = 0x2010
+XDI_STATUS_WORD = 0xE020
+XDI_STATUS_BYTE = 0xE010
+
+#: Precision (XDI & 0x3) → bytes per value.
+FLOAT32, FP1220, FP1632, FLOAT64 = 0, 1, 2, 3
+VALUE_SIZE = {FLOAT32: 4, FP1220: 4, FP1632: 6, FLOAT64: 8}
+#: Coordinate system (XDI & 0xC).
+ENU, NED, NWU = 0x0, 0x4, 0x8
+
+_S2 = math.sqrt(0.5)
+#: Rotation from each local frame to ENU (w, x, y, z): NED (N,E,D) → ENU is 180° about (1,1,0)/√2;
+#: NWU (N,W,U) → ENU is +90° about Z.
+TO_ENU = {ENU: np.array([1.0, 0.0, 0.0, 0.0]), NED: np.array([0.0, _S2, _S2, 0.0]),
+          NWU: np.array([_S2, 0.0, 0.0, _S2])}
+
+#: SampleTimeFine runs at 10 kHz and wraps at 2³² (MTi-1/600) or daily (MTi-10/100).
+STF_HZ = 10_000
+STF_DAY = 864_000_000
+
+
+def checksum(body: bytes) -> int:
+    """Checksum byte for ``body`` = every byte after the preamble up to (not including) CS."""
+    return (-sum(body)) & 0xFF
+
+
+def encode_message(mid: int, payload: bytes = b"", bid: int = BID_MASTER) -> bytes:
+    """A complete Xbus frame (extended length when ``len(payload) ≥ 255``)."""
+    n = len(payload)
+    head = bytes((bid, mid, n)) if n < 0xFF else bytes((bid, mid, 0xFF, n >> 8, n & 0xFF))
+    body = head + bytes(payload)
+    return bytes((PREAMBLE,)) + body + bytes((checksum(body),))
+
+
+# --------------------------------------------------------------------------- values
+
+def fp1220(data: bytes) -> np.ndarray:
+    """fp1220 values: big-endian int32 / 2^20."""
+    return np.frombuffer(data, ">i4").astype(float) / float(1 << 20)
+
+
+def fp1632(data: bytes) -> np.ndarray:
+    """fp1632 values, 6 bytes each, fraction first: ``((s16(b[4:6]) << 32) | u32(b[0:4])) / 2^32``."""
+    a = np.frombuffer(data, np.uint8).reshape(-1, 6)
+    frac = a[:, 0:4].copy().view(">u4")[:, 0].astype(np.int64)
+    whole = a[:, 4:6].copy().view(">i2")[:, 0].astype(np.int64)
+    return ((whole << 32) | frac).astype(float) / 4294967296.0
+
+
+def decode_values(xdi: int, data: bytes) -> np.ndarray | None:
+    """The float values of a multi-value item by its precision bits; None when the size does not fit."""
+    prec = xdi & 0x3
+    size = VALUE_SIZE[prec]
+    if len(data) % size:
+        return None
+    if prec == FLOAT32:
+        return np.frombuffer(data, ">f4").astype(float)
+    if prec == FLOAT64:
+        return np.frombuffer(data, ">f8").astype(float)
+    if prec == FP1220:
+        return fp1220(data)
+    return fp1632(data)
+
+
+def encode_values(xdi: int, values) -> bytes:
+    """Inverse of :func:`decode_values` for the precision bits of ``xdi``."""
+    v = np.asarray(values, dtype=float).ravel()
+    prec = xdi & 0x3
+    if prec == FLOAT32:
+        return v.astype(">f4").tobytes()
+    if prec == FLOAT64:
+        return v.astype(">f8").tobytes()
+    if prec == FP1220:
+        return np.round(v * (1 << 20)).astype(">i4").tobytes()
+    fixed = np.round(v * 4294967296.0).astype(np.int64)
+    out = bytearray()
+    for f in fixed:  # a handful of values per item
+        out += struct.pack(">Ih", int(f) & 0xFFFFFFFF, int(f) >> 32)
+    return bytes(out)
+
+
+# --------------------------------------------------------------------------- MTData2
+
+def iter_items(payload: bytes) -> list[tuple[int, bytes]] | None:
+    """``[(xdi, data), ...]`` of an MTData2 payload; None when the items do not tile it exactly."""
+    items = []
+    i, n = 0, len(payload)
+    while i < n:
+        if i + 3 > n:
+            return None
+        xdi = (payload[i] << 8) | payload[i + 1]
+        size = payload[i + 2]
+        j = i + 3 + size
+        if j > n:
+            return None
+        items.append((xdi, bytes(payload[i + 3:j])))
+        i = j
+    return items
+
+
+def encode_item(xdi: int, data: bytes) -> bytes:
+    """One MTData2 item."""
+    return struct.pack(">HB", xdi, len(data)) + data
+
+
+def _mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of two ``[4]`` quaternions (no broadcasting: one sample at a time)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array((w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2))
+
+
+def to_enu(q: np.ndarray, coord: int) -> np.ndarray:
+    """Quaternion ``[4]`` (sensor → local frame ``coord``, ENU/NED/NWU bits) → sensor → ENU."""
+    return q if coord == ENU else _mul(TO_ENU[coord], q)
+
+
+def from_enu(q: np.ndarray, coord: int) -> np.ndarray:
+    """Sensor → ENU quaternion ``[4]`` → sensor → local frame ``coord`` (the encoder's side)."""
+    q = np.asarray(q, float)
+    return q if coord == ENU else _mul(TO_ENU[coord] * np.array([1.0, -1.0, -1.0, -1.0]), q)
+
+
+@dataclass(slots=True)
+class MTData2:
+    """The items live mode uses from one MTData2 message (None when absent)."""
+
+    packet_counter: int | None = None
+    sample_time_fine: int | None = None
+    quat: np.ndarray | None = None  # [4] w-first, ENU
+    status_word: int | None = None
+
+
+def parse_mtdata2(payload: bytes) -> MTData2 | None:
+    """Read PacketCounter, SampleTimeFine, Quaternion (any precision and frame) and StatusWord.
+
+    Other items are skipped by their size. Returns None when the payload is malformed.
+    """
+    items = iter_items(payload)
+    if items is None:
+        return None
+    out = MTData2()
+    for xdi, data in items:
+        kind = xdi & 0xFFF0
+        if xdi == XDI_PACKET_COUNTER:
+            if len(data) != 2:
+                return None
+            out.packet_counter = (data[0] << 8) | data[1]
+        elif xdi == XDI_SAMPLE_TIME_FINE:
+            if len(data) != 4:
+                return None
+            out.sample_time_fine = struct.unpack(">I", data)[0]
+        elif kind == XDI_QUATERNION:
+            coord = xdi & 0xC
+            if coord not in TO_ENU or len(data) != 4 * VALUE_SIZE[xdi & 0x3]:
+                return None
+            out.quat = to_enu(decode_values(xdi, data), coord)
+        elif xdi == XDI_STATUS_WORD and len(data) == 4:
+            out.status_word = struct.unpack(">I", data)[0]
+    return out
+
+
+def encode_mtdata2(packet_counter: int | None, sample_time_fine: int | None, quat_enu,
+                   precision: int = FLOAT32, coord: int = ENU, extra: bytes = b"") -> bytes:
+    """A complete MTData2 frame (PacketCounter, SampleTimeFine, Quaternion in ``coord``) plus ``extra`` items."""
+    payload = b""
+    if packet_counter is not None:
+        payload += encode_item(XDI_PACKET_COUNTER, struct.pack(">H", packet_counter & 0xFFFF))
+    if sample_time_fine is not None:
+        payload += encode_item(XDI_SAMPLE_TIME_FINE, struct.pack(">I", sample_time_fine & 0xFFFFFFFF))
+    if quat_enu is not None:
+        xdi = XDI_QUATERNION | coord | precision
+        payload += encode_item(xdi, encode_values(xdi, from_enu(np.asarray(quat_enu, float), coord)))
+    return encode_message(MID_MTDATA2, payload + extra)
+
+
+def frame_size(precision: int = FLOAT32) -> int:
+    """Bytes on the wire of one :func:`encode_mtdata2` frame (for bandwidth checks)."""
+    return 4 + (3 + 2) + (3 + 4) + (3 + 4 * VALUE_SIZE[precision]) + 1
+
+
+# --------------------------------------------------------------------------- stream decoder
+
+class XbusDecoder:
+    """Byte stream → :class:`~.types.Packet` per valid MTData2 message carrying a quaternion.
+
+    Resynchronises on ``FA FF`` after garbage (restarting one byte after a rejected start, so a
+    real frame hidden inside a false one is still found). Control messages are kept in
+    :attr:`last_control` (MID, payload); Error (0x42) codes in :attr:`last_error_code`.
+    """
+
+    def __init__(self, max_payload: int = MAX_PAYLOAD):
+        self.stats = DecodeStats()
+        self.max_payload = max_payload
+        self.last_control: tuple[int, bytes] | None = None
+        self.last_error_code: int | None = None
+        self.frames_without_quat = 0
+        self._buf = bytearray()
+        self._seq = SeqTracker()
+        self._stf_last: int | None = None
+        self._stf_offset = 0
+
+    def _device_time(self, stf: int | None) -> float | None:
+        if stf is None:
+            return None
+        last = self._stf_last
+        if last is not None and stf < last - 10 * STF_HZ:  # a jump back of >10 s is a wrap
+            self._stf_offset += STF_DAY if last < STF_DAY else 1 << 32
+        self._stf_last = stf
+        return (stf + self._stf_offset) / STF_HZ
+
+    def messages(self, data: bytes) -> list[tuple[int, bytes]]:
+        """Framing only: ``[(mid, payload), ...]`` of the checksum-valid frames ``data`` completes."""
+        self.stats.bytes += len(data)
+        buf = self._buf
+        buf += data
+        out: list[tuple[int, bytes]] = []
+        pos = 0
+        n = len(buf)
+        while True:
+            start = buf.find(HEADER, pos)
+            if start < 0:
+                keep = n - 1 if n > pos and buf[n - 1] == PREAMBLE else n
+                if keep > pos:
+                    self.stats.resyncs += 1
+                pos = keep
+                break
+            if start > pos:
+                self.stats.resyncs += 1
+            pos = start
+            if n - start < 4:
+                break
+            length = buf[start + 3]
+            head = 4
+            if length == 0xFF:
+                if n - start < 6:
+                    break
+                length = (buf[start + 4] << 8) | buf[start + 5]
+                head = 6
+            if length > self.max_payload:
+                self.stats.damaged += 1
+                pos = start + 1
+                continue
+            end = start + head + length + 1
+            if end > n:
+                break
+            if sum(memoryview(buf)[start + 1:end]) & 0xFF:
+                self.stats.damaged += 1
+                pos = start + 1
+                continue
+            out.append((buf[start + 2], bytes(buf[start + head:end - 1])))
+            pos = end
+        del buf[:pos]
+        return out
+
+    def feed(self, data: bytes, host_time: float = 0.0) -> list[Packet]:
+        """Decode what ``data`` completes (a partial frame waits for the next call)."""
+        out: list[Packet] = []
+        for mid, payload in self.messages(data):
+            if mid == MID_MTDATA2:
+                pkt = self._mtdata2(payload, host_time)
+                if pkt is not None:
+                    out.append(pkt)
+            else:
+                self.last_control = (mid, payload)
+                if mid == MID_ERROR and payload:
+                    self.last_error_code = payload[0]
+        return out
+
+    def _mtdata2(self, payload: bytes, host_time: float) -> Packet | None:
+        m = parse_mtdata2(payload)
+        if m is None:
+            self.stats.damaged += 1
+            return None
+        if m.packet_counter is not None:
+            self.stats.dropped += self._seq.update(m.packet_counter)
+        t = self._device_time(m.sample_time_fine)
+        if m.quat is None:
+            self.frames_without_quat += 1
+            return None
+        if not quat_ok(m.quat):
+            self.stats.damaged += 1
+            return None
+        self.stats.packets += 1
+        return Packet(m.packet_counter, t, np.array([-1]), (m.quat / np.linalg.norm(m.quat))[None], host_time)
