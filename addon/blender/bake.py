@@ -1,0 +1,197 @@
+"""The one bake: whole-take numpy arrays → F-curves on a SparsePose armature.
+
+Used by every path (file import, re-smoothing, live recording, batch conversion). Steps:
+
+1. ``retime``        numpy only: arrays at the estimate's rate → the scene's frame grid (slerp / linear).
+2. ``pose_channels`` numpy only: core global quaternions → pose-bone ``rotation_quaternion``
+                     (``B_i = R_i⁻¹ · G_parent⁻¹ · G_i · R_i`` with ``R_i`` the bone's rest rotation),
+                     pelvis ``location`` from ``root_pos_m``, sign-continuous in time.
+3. ``write``         the only step touching Blender data: the object's action (created or
+                     reused, assigned with an explicit slot through :mod:`.compat`) and its
+                     F-curves, filled with ``keyframe_points.add`` + ``foreach_set``.
+
+Every step runs in background mode too; nothing loops over frames in Python.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from ..core import body
+from ..core import rotations as rot
+from . import armature, compat
+
+GROUP_PROPS = "SparsePose"
+Progress = Callable[[float], None] | None
+
+
+@dataclass
+class ChannelSet:
+    """F-curve addresses ``(data_path, index, group)`` and their values ``[C, F]``."""
+
+    paths: list[tuple[str, int, str]]
+    values: np.ndarray
+
+    def __add__(self, other: "ChannelSet") -> "ChannelSet":
+        return ChannelSet(self.paths + other.paths, np.concatenate((self.values, other.values), axis=0))
+
+
+def retime(fps_src: float, fps_dst: float, n_frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sample map for a take of ``n_frames`` at ``fps_src`` shown at ``fps_dst``: ``(i0, i1, w)``.
+
+    Output frame k lies between source frames ``i0[k]`` and ``i1[k]`` at weight ``w[k]``.
+    """
+    if n_frames < 2 or abs(fps_src - fps_dst) < 1e-9:
+        idx = np.arange(n_frames)
+        return idx, idx, np.zeros(n_frames)
+    t = np.arange(0.0, (n_frames - 1) / fps_src + 1e-9, 1.0 / fps_dst) * fps_src
+    i0 = np.minimum(np.floor(t).astype(int), n_frames - 2)
+    return i0, i0 + 1, np.clip(t - i0, 0.0, 1.0)
+
+
+def resample_quats(q: np.ndarray, sample_map) -> np.ndarray:
+    """Quaternions ``[F, ..., 4]`` on the new grid (slerp)."""
+    i0, i1, w = sample_map
+    return rot.slerp(q[i0], q[i1], w.reshape((-1,) + (1,) * (q.ndim - 2)))
+
+
+def resample_linear(a: np.ndarray, sample_map) -> np.ndarray:
+    """Any ``[F, ...]`` array on the new grid (linear)."""
+    i0, i1, w = sample_map
+    w = w.reshape((-1,) + (1,) * (a.ndim - 1))
+    return a[i0] * (1.0 - w) + a[i1] * w
+
+
+def to_basis(rest_quats: np.ndarray, quats: np.ndarray) -> np.ndarray:
+    """Pose-bone ``rotation_quaternion`` ``[F, 23, 4]`` from core global orientations ``[F, 23, 4]``.
+
+    Pose-bone armature-space rotation must be ``G_i · R_i``; Blender composes
+    ``G_p R_p · (R_p⁻¹ R_i) · B_i``, hence ``B_i = R_i⁻¹ · (G_p⁻¹ G_i) · R_i`` (root: ``G_p = I``).
+    """
+    quats = np.asarray(quats, dtype=float)
+    parents = np.array(body.PARENTS)
+    g_parent = quats[:, np.maximum(parents, 0)].copy()
+    g_parent[:, parents < 0] = rot.identity()
+    local = rot.multiply(rot.conjugate(g_parent), quats)
+    r = np.asarray(rest_quats, dtype=float)[None]
+    return rot.multiply(rot.multiply(rot.conjugate(r), local), r)
+
+
+def root_location(rest_quats: np.ndarray, rest_heads: np.ndarray, root_pos_m: np.ndarray) -> np.ndarray:
+    """Pelvis pose-bone ``location`` ``[F, 3]``: ``R_0⁻¹ (root − head_0)`` (bone-local rest space)."""
+    r0 = np.asarray(rest_quats, dtype=float)[0]
+    return rot.rotate(rot.conjugate(r0), np.asarray(root_pos_m, dtype=float) - rest_heads[0])
+
+
+def pose_channels(
+    rest_quats: np.ndarray, rest_heads: np.ndarray, quats: np.ndarray, root_pos_m: np.ndarray | None
+) -> ChannelSet:
+    """Bone rotations (sign-continuous) and pelvis location as channels, ``[23·4 (+3), F]``."""
+    basis = rot.make_continuous(to_basis(rest_quats, quats), axis=0)  # [F, 23, 4]
+    paths = [(f'pose.bones["{name}"].rotation_quaternion', k, name)
+             for name in armature.BONE_NAMES for k in range(4)]
+    values = basis.transpose(1, 2, 0).reshape(-1, basis.shape[0])
+    out = ChannelSet(paths, values)
+    if root_pos_m is not None:
+        loc = root_location(rest_quats, rest_heads, root_pos_m)
+        name = armature.BONE_NAMES[0]
+        out = out + ChannelSet([(f'pose.bones["{name}"].location', k, name) for k in range(3)], loc.T)
+    return out
+
+
+def property_channels(obj: bpy.types.Object, props: dict[str, np.ndarray]) -> ChannelSet:
+    """Animated custom properties ``obj[name]`` (created when missing) as channels ``[P, F]``."""
+    paths, rows = [], []
+    for name, values in props.items():
+        values = np.asarray(values, dtype=float)
+        if name not in obj.keys():
+            obj[name] = float(values[0]) if len(values) else 0.0
+        paths.append((f'["{name}"]', 0, GROUP_PROPS))
+        rows.append(values)
+    return ChannelSet(paths, np.asarray(rows, dtype=float).reshape(len(rows), -1))
+
+
+def _action_for(obj: bpy.types.Object, new_action: bool, name: str | None) -> bpy.types.Action:
+    ad = obj.animation_data
+    if not new_action and ad is not None and ad.action is not None:
+        return ad.action
+    return bpy.data.actions.new(name or f"{obj.name}_SparsePose")
+
+
+def write(
+    obj: bpy.types.Object, frames: np.ndarray, channels: ChannelSet, *, new_action: bool = False,
+    action_name: str | None = None, remove_others: bool = False, progress: Progress = None,
+) -> bpy.types.Action:
+    """Write ``channels`` as F-curves with one key per frame at ``frames`` (linear interpolation).
+
+    Reuses the assigned action (refilling existing curves in place) unless ``new_action``.
+    ``remove_others`` drops the slot's other F-curves. Touches the object's animation data
+    and that action only. Returns the action.
+    """
+    action = _action_for(obj, new_action, action_name)
+    ch = compat.assign(obj, action)
+    n = int(len(frames))
+    co = np.empty((n, 2), dtype=np.float32)
+    co[:, 0] = frames
+    interp = np.full(n, compat.INTERPOLATION_LINEAR, dtype=np.int32)
+    handles_left = np.empty((n, 2), dtype=np.float32)
+    handles_right = np.empty((n, 2), dtype=np.float32)
+    if n > 1:
+        step = np.float32(frames[1] - frames[0]) / 3.0
+    else:
+        step = np.float32(1.0 / 3.0)
+    handles_left[:, 0] = co[:, 0] - step
+    handles_right[:, 0] = co[:, 0] + step
+    wanted = set()
+    total = len(channels.paths)
+    for c, (path, index, group) in enumerate(channels.paths):
+        wanted.add((path, index))
+        fc = ch.ensure(path, index, group)
+        kp = fc.keyframe_points
+        if len(kp) != n:
+            kp.clear()
+            kp.add(n)
+        co[:, 1] = channels.values[c]
+        handles_left[:, 1] = co[:, 1]
+        handles_right[:, 1] = co[:, 1]
+        kp.foreach_set("co", co.ravel())
+        kp.foreach_set("handle_left", handles_left.ravel())
+        kp.foreach_set("handle_right", handles_right.ravel())
+        kp.foreach_set("interpolation", interp)
+        if progress is not None and (c % 16 == 15 or c == total - 1):
+            progress((c + 1) / total)
+    if remove_others:
+        for fc in [fc for fc in ch.fcurves if (fc.data_path, fc.array_index) not in wanted]:
+            ch.remove(fc)
+    obj.update_tag()
+    return action
+
+
+def bake_pose(
+    obj: bpy.types.Object, quats: np.ndarray, root_pos_m: np.ndarray | None, *, frame_start: float = 1.0,
+    props: dict[str, np.ndarray] | None = None, new_action: bool = False, action_name: str | None = None,
+    progress: Progress = None,
+) -> bpy.types.Action:
+    """Bake a whole take onto ``obj``: ``quats [F, 23, 4]`` core global orientations,
+    ``root_pos_m [F, 3]`` (or None), optional animated custom properties ``props`` (name → ``[F]``).
+
+    One key per frame per channel at ``frame_start + k``. Object mode; touches the object's
+    pose-bone rotation modes, custom properties named in ``props`` and its action.
+    """
+    rest_quats, rest_heads = armature.rest_pose(obj)
+    for pb in obj.pose.bones:
+        if pb.rotation_mode != "QUATERNION":
+            pb.rotation_mode = "QUATERNION"
+    channels = pose_channels(rest_quats, rest_heads, quats, root_pos_m)
+    if props:
+        channels = channels + property_channels(obj, props)
+    frames = float(frame_start) + np.arange(channels.values.shape[1], dtype=float)
+    return write(obj, frames, channels, new_action=new_action, action_name=action_name, progress=progress)
+
+
+def frame_range(frames: Sequence[float] | np.ndarray) -> tuple[int, int]:
+    """Integer scene range covering ``frames``."""
+    return int(np.floor(frames[0])), int(np.ceil(frames[-1]))

@@ -1,0 +1,283 @@
+"""Take file → Estimate → armatures in the scene. Shared by the operator, drag-and-drop and scripts.
+
+Two halves, so bad input never touches the scene:
+
+* ``estimate_for(path, options)``: core only (reader, model, pipeline). Raises ``TakeError``.
+* ``build(context, estimate, options)``: creates (or reuses) the estimated armature and the
+  ghosted reference, bakes both through :mod:`.bake`, stores the knee error, sets the scene
+  range (and frame rate when asked). Objects it created are removed again if it fails.
+
+``bake_estimate`` is the one place an Estimate becomes curves: import, re-smoothing,
+live recording and batch conversion call it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..core.take import Take, TakeError
+from . import armature, bake, handlers, modes, preferences, state
+from .properties import suspend_updates
+
+FPS_RESAMPLE = "RESAMPLE"  # keep the scene's frame rate, resample the take onto it
+FPS_SCENE = "SCENE"        # set the scene's frame rate to the take's
+
+_models: dict = {}
+
+
+@dataclass
+class ImportOptions:
+    """What the import operator asks. ``strength=None``: the model's tuned strength for ``mode``."""
+
+    mode: str = "rts"
+    strength: float | None = None
+    fps_mode: str = FPS_RESAMPLE
+    frame_start: int = 1
+    height_m: float | None = None
+    asf_path: str = ""
+    reference_path: str = ""
+    use_take_reference: bool = True
+    model_path: str = ""
+    reuse: bpy.types.Object | None = None
+    name: str = ""
+
+
+@dataclass
+class ImportResult:
+    obj: bpy.types.Object
+    reference: bpy.types.Object | None
+    estimate: object
+    frames: int
+    duration_s: float
+    fps: float
+    mean_knee_error_m: float | None
+    created: list = field(default_factory=list)
+
+    def summary(self) -> str:
+        err = "no reference (no knee error)" if self.mean_knee_error_m is None else \
+            f"mean knee error {self.mean_knee_error_m * 100:.1f} cm"
+        return (f"Imported {self.obj.name}: {self.frames} frames, {self.duration_s:.1f} s at "
+                f"{self.fps:g} fps, {self.estimate.mode} smoothing, {err}")
+
+
+def load_model(path: str | Path | None = None):
+    """The ``core.network.Model`` at ``path`` (default: the shipped one), loaded once per session."""
+    from ..core.network import Model
+
+    key = str(Path(bpy.path.abspath(str(path))).resolve()) if path else ""
+    model = _models.get(key)
+    if model is None:
+        model = _models[key] = Model.load(key or None)
+    return model
+
+
+def find_asf(amc: Path) -> Path | None:
+    """The skeleton for an ``.amc``: the only ``.asf`` beside it, or ``<subject>.asf`` there."""
+    cands = sorted(amc.parent.glob("*.asf"))
+    if len(cands) == 1:
+        return cands[0]
+    subject = amc.parent / (amc.stem.split("_")[0] + ".asf")
+    return subject if subject.is_file() else None
+
+
+def read(path: str | Path, asf: str | Path | None = None) -> Take:
+    """Read a take (any supported format); an ``.amc`` finds its ``.asf`` when none is given."""
+    from ..core.readers import read_take
+
+    path = Path(bpy.path.abspath(str(path)))
+    if path.suffix.lower() == ".amc" and not asf:
+        asf = find_asf(path)
+    elif asf:
+        asf = Path(bpy.path.abspath(str(asf)))
+    return read_take(path, asf=asf or None)
+
+
+def without_reference(take: Take) -> Take:
+    """The take's sensors only (virtual sensors computed first), its full-body data dropped."""
+    if take.segment_quats is None:
+        return take
+    q, valid = take.sensors()
+    return replace(take, sensor_quats=q, sensor_valid=valid, segment_quats=None)
+
+
+def estimate_for(path: str | Path, options: ImportOptions, progress=None):
+    """Read ``path`` and run the pipeline → ``core.pipeline.Estimate`` (core only; the scene is not touched).
+
+    The core is imported here, not at registration, so enabling the add-on stays fast.
+    """
+    from ..core import pipeline
+
+    step = progress or (lambda f: None)
+    take = read(path, options.asf_path)
+    step(0.2)
+    reference = None
+    if options.reference_path:
+        reference = read(options.reference_path)
+        if reference.segment_quats is None:
+            raise TakeError("the reference has no full-body data (expected BVH, ASF/AMC or MVNX)",
+                            options.reference_path)
+    elif not options.use_take_reference:
+        take = without_reference(take)
+    model = load_model(options.model_path or preferences.get().model_path or None)
+    step(0.3)
+    mode = modes.usable(options.mode, model.has_variance)
+    est = pipeline.estimate(take, model, mode, options.strength, height_m=options.height_m or None,
+                            reference=reference)
+    step(0.7)
+    return est
+
+
+def scene_fps(scene: bpy.types.Scene) -> float:
+    return scene.render.fps / scene.render.fps_base
+
+
+def set_scene_fps(scene: bpy.types.Scene, fps: float) -> None:
+    """Scene rate = ``fps`` exactly (integer fps with a base when it is fractional)."""
+    whole = max(1, int(round(fps)))
+    scene.render.fps = whole
+    scene.render.fps_base = whole / float(fps)
+
+
+def knee_summary(errors: np.ndarray | None, metrics: dict | None) -> tuple[float | None, float | None]:
+    """(mean, max) knee error in metres over frames and both knees, the core's numbers when given."""
+    if errors is None or len(errors) == 0:
+        return None, None
+    mean = float(metrics["knee_error_m"]) if metrics and "knee_error_m" in metrics else float(np.mean(errors))
+    return mean, float(np.max(errors))
+
+
+def bake_estimate(
+    obj: bpy.types.Object, est, *, frame_start: float, fps: float, new_action: bool = False,
+    with_reference: bool = True, progress=None,
+) -> np.ndarray:
+    """Bake ``est`` onto ``obj`` (and its reference armature when ``with_reference``) at ``fps``.
+
+    Stores ``knee_error_left/right`` (animated), ``knee_error_mean/max`` on ``obj`` and the
+    overlay series. Returns the scene frames keyed. Object mode; touches ``obj``, its
+    reference, their actions and custom properties.
+    """
+    sample = bake.retime(est.fps, fps, est.n_frames)
+    same = abs(est.fps - fps) < 1e-9
+    quats = est.quats if same else bake.resample_quats(est.quats, sample)
+    root = est.root_pos_m if same else bake.resample_linear(est.root_pos_m, sample)
+    props = None
+    errors = None
+    if est.knee_error is not None:
+        errors = est.knee_error if same else bake.resample_linear(est.knee_error, sample)
+        props = {state.PROP_LEFT: errors[:, 0], state.PROP_RIGHT: errors[:, 1]}
+    else:
+        for key in (state.PROP_LEFT, state.PROP_RIGHT, state.PROP_MEAN, state.PROP_MAX):
+            if key in obj.keys():
+                del obj[key]
+    bake.bake_pose(obj, quats, root, frame_start=frame_start, props=props, new_action=new_action,
+                   progress=progress)
+    frames = float(frame_start) + np.arange(len(quats), dtype=float)
+    mean, peak = knee_summary(est.knee_error, est.metrics)
+    if mean is not None:
+        obj[state.PROP_MEAN] = mean
+        obj[state.PROP_MAX] = peak
+        state.put_series(obj, state.KneeSeries(frames, np.asarray(errors, dtype=float)))
+    else:
+        state.put_series(obj, None)
+    ref = obj.sparsepose.reference
+    if with_reference and ref is not None and est.reference_quats is not None:
+        rq = est.reference_quats if same else bake.resample_quats(est.reference_quats, sample)
+        bake.bake_pose(ref, rq, root, frame_start=frame_start, new_action=new_action)
+    handlers.update_knee_colors(obj, bpy.context.scene.frame_current)
+    return frames
+
+
+def _remove(objs: list) -> None:
+    for o in objs:
+        if o is None or o.name not in bpy.data.objects:
+            continue
+        data = o.data
+        act = o.animation_data.action if o.animation_data else None
+        bpy.data.objects.remove(o)
+        if data is not None and data.users == 0:
+            bpy.data.armatures.remove(data)
+        if act is not None and act.users == 0:
+            bpy.data.actions.remove(act)
+
+
+def build(context, est, options: ImportOptions, source: str = "", progress=None) -> ImportResult:
+    """Put ``est`` into the scene (see module docstring). Returns what was made."""
+    scene = context.scene
+    step = progress or (lambda f: None)
+    created: list = []
+    name = options.name or est.take.name or Path(source).stem or "SparsePose"
+    reuse = options.reuse if armature.is_sparsepose_armature(options.reuse) else None
+    try:
+        if reuse is not None:
+            obj = reuse
+            armature.set_rest(obj, est.offsets_m, armature.ROLE_ESTIMATE)
+        else:
+            obj = armature.create(name, est.offsets_m, armature.ROLE_ESTIMATE, context.collection)
+            created.append(obj)
+        ref = None
+        if est.reference_quats is not None:
+            ref_offsets = est.reference_offsets_m if est.reference_offsets_m is not None else est.offsets_m
+            ref = obj.sparsepose.reference if reuse is not None else None
+            if armature.is_sparsepose_armature(ref):
+                armature.set_rest(ref, ref_offsets, armature.ROLE_REFERENCE)
+            else:
+                ref = armature.create(obj.name + "_reference", ref_offsets, armature.ROLE_REFERENCE,
+                                      context.collection)
+                created.append(ref)
+            ref.sparsepose.role = armature.ROLE_REFERENCE
+            ref.sparsepose.estimate = obj
+        step(0.8)
+        if options.fps_mode == FPS_SCENE:
+            set_scene_fps(scene, est.fps)
+        fps = scene_fps(scene)
+        s = obj.sparsepose
+        with suspend_updates():
+            s.role = armature.ROLE_ESTIMATE
+            s.key = state.new_key()
+            s.reference = ref
+            s.source_path = str(source)
+            s.asf_path = options.asf_path
+            s.reference_path = options.reference_path
+            s.use_take_reference = options.use_take_reference
+            s.model_path = options.model_path
+            s.height_m = options.height_m or 0.0
+            s.frame_start = int(options.frame_start)
+            s.scene_fps = fps
+            s.has_confidence = est.network.variance is not None
+            s.smoothing_mode = est.mode
+            s.smoothing_strength = est.strength
+        state.put(obj, est)
+        frames = bake_estimate(obj, est, frame_start=options.frame_start, fps=fps, new_action=True,
+                               progress=lambda f: step(0.8 + 0.2 * f))
+        scene.frame_start = int(frames[0])
+        scene.frame_end = int(frames[-1])
+        for o in context.view_layer.objects:
+            if o.select_get():
+                o.select_set(False)
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+    except Exception:
+        _remove(created)
+        raise
+    mean, _ = knee_summary(est.knee_error, est.metrics)
+    return ImportResult(obj, ref, est, len(frames), len(frames) / fps, fps, mean, created)
+
+
+def import_file(context, path: str | Path, options: ImportOptions | None = None, progress=None) -> ImportResult:
+    """Read, estimate and build in one call (batch conversion, scripts)."""
+    options = options or ImportOptions()
+    est = estimate_for(path, options, progress)
+    return build(context, est, options, str(path), progress)
+
+
+def options_from_object(obj: bpy.types.Object) -> ImportOptions:
+    """The options an estimated armature was imported with (to re-read its take after a reload)."""
+    s = obj.sparsepose
+    return ImportOptions(
+        mode=s.smoothing_mode, strength=s.smoothing_strength, frame_start=s.frame_start,
+        height_m=s.height_m or None, asf_path=s.asf_path, reference_path=s.reference_path,
+        use_take_reference=s.use_take_reference, model_path=s.model_path,
+    )

@@ -1,0 +1,47 @@
+"""The 3D viewport sidebar panel (tab "SparsePose"): import, cleanup loop, knee-error overlay."""
+from __future__ import annotations
+
+import bpy
+
+from . import armature, operators, overlay, preferences, state
+
+
+class SPARSEPOSE_PT_main(bpy.types.Panel):
+    bl_label = "SparsePose"
+    bl_idname = "SPARSEPOSE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "SparsePose"
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        layout.operator(operators.SPARSEPOSE_OT_import_take.bl_idname, text="Import Take…", icon="IMPORT")
+        obj = overlay.target(context)
+        if obj is None:
+            layout.label(text="No SparsePose armature in the scene", icon="INFO")
+            return
+        s = obj.sparsepose
+        box = layout.box()
+        box.label(text=obj.name, icon="ARMATURE_DATA")
+        col = box.column(align=True)
+        col.prop(s, "smoothing_mode", text="")
+        col.prop(s, "smoothing_strength", slider=True)
+        if state.get(obj) is None:
+            box.label(text="Network output not in memory:", icon="FILE_REFRESH")
+            box.label(text="re-smoothing re-reads the take once")
+        if "knee_error_mean" in obj.keys():
+            row = box.row()
+            row.label(text=f"Knee error: mean {obj['knee_error_mean'] * 100:.1f} cm")
+            row.label(text=f"max {obj['knee_error_max'] * 100:.1f} cm")
+        else:
+            box.label(text="No reference: no knee error")
+        col = layout.column(align=True)
+        col.prop(context.window_manager, "sparsepose_overlay", toggle=True, icon="OVERLAY")
+        prefs = preferences.get(context)
+        if isinstance(prefs, bpy.types.AddonPreferences):
+            col.prop(prefs, "overlay_threshold")
+        if s.reference is not None:
+            layout.prop(s.reference, "hide_viewport", text="Hide reference", toggle=True)
+
+
+CLASSES = (SPARSEPOSE_PT_main,)

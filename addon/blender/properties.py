@@ -1,0 +1,84 @@
+"""Per-object SparsePose settings (``Object.sparsepose``) and the window-manager overlay toggle.
+
+Changing ``smoothing_mode`` or ``smoothing_strength`` on an estimated armature re-runs the
+filter on the stored network output and re-bakes (:mod:`.cleanup`). Stored in the .blend:
+the source file and import options, so re-smoothing after a reload can re-read the take.
+"""
+from __future__ import annotations
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+from . import modes, overlay
+
+_suspended = {"depth": 0}
+
+
+class suspend_updates:
+    """Context manager: property writes inside it do not trigger re-smoothing."""
+
+    def __enter__(self):
+        _suspended["depth"] += 1
+
+    def __exit__(self, *exc):
+        _suspended["depth"] -= 1
+
+
+def _smoothing_items(self, context):
+    return modes.items(self.has_confidence)
+
+
+def _on_smoothing_changed(self, context) -> None:
+    if _suspended["depth"] or self.role != "ESTIMATE":
+        return
+    from . import cleanup
+
+    cleanup.resmooth_object(self.id_data, context)
+
+
+class SparsePoseObjectSettings(bpy.types.PropertyGroup):
+    role: EnumProperty(
+        name="Role",
+        items=(("NONE", "None", "Not a SparsePose armature"),
+               ("ESTIMATE", "Estimate", "The armature estimated from the four IMUs"),
+               ("REFERENCE", "Reference", "The take's full-body reference (ghost)")),
+        default="NONE",
+    )
+    key: StringProperty(name="Key", description="Identifies the in-memory network output of this take")
+    reference: PointerProperty(name="Reference", type=bpy.types.Object,
+                               description="The ghosted reference armature of this estimate")
+    estimate: PointerProperty(name="Estimate", type=bpy.types.Object,
+                              description="The estimated armature this reference belongs to")
+    source_path: StringProperty(name="Source", subtype="FILE_PATH", description="The imported take")
+    asf_path: StringProperty(name="Skeleton", subtype="FILE_PATH", description="ASF skeleton of an AMC take")
+    reference_path: StringProperty(name="Reference file", subtype="FILE_PATH")
+    use_take_reference: BoolProperty(name="Take's own reference", default=True)
+    model_path: StringProperty(name="Model", subtype="FILE_PATH")
+    height_m: FloatProperty(name="Body height", default=0.0, unit="LENGTH",
+                            description="Body height used (0: the take's own segment lengths)")
+    frame_start: IntProperty(name="Start frame", default=1)
+    scene_fps: FloatProperty(name="Baked at", default=60.0, description="Frame rate the curves were baked at")
+    has_confidence: BoolProperty(name="Model has confidence", default=False)
+    smoothing_mode: EnumProperty(name="Smoothing", items=_smoothing_items, update=_on_smoothing_changed,
+                                 description="Filter applied to the network output")
+    smoothing_strength: FloatProperty(
+        name="Strength", min=0.0, max=1.0, default=0.5, subtype="FACTOR", update=_on_smoothing_changed,
+        description="Smoothing strength (0 = follow the network, 1 = smoothest)",
+    )
+
+
+CLASSES = (SparsePoseObjectSettings,)
+
+
+def register_props() -> None:
+    bpy.types.Object.sparsepose = PointerProperty(type=SparsePoseObjectSettings)
+    bpy.types.WindowManager.sparsepose_overlay = BoolProperty(
+        name="Knee-error overlay", default=False, update=overlay.on_toggle,
+        description="Show the knee-error readout, plot and knee lines in the 3D viewport",
+    )
+
+
+def unregister_props() -> None:
+    for owner, name in ((bpy.types.WindowManager, "sparsepose_overlay"), (bpy.types.Object, "sparsepose")):
+        if hasattr(owner, name):
+            delattr(owner, name)
