@@ -1,0 +1,212 @@
+"""BVH writer: global segment orientations of the 23-segment MVN body → a BVH file.
+
+The file is what animation tools expect:
+
+* **Axes**: Y up, the body faces +Z, its left is +X (the usual BVH / Blender-importer convention).
+  Core (Z up, faces −Y) → BVH is a fixed rotation of −90° about X: ``(x, y, z) → (x, z, −y)``.
+* **Hierarchy**: the MVN segments (:data:`..body.SEGMENTS`, :data:`..body.PARENTS`) with the body's
+  own T-pose offsets, so the zero pose (all channels 0) **is** the T-pose: a segment at the identity
+  orientation has all-zero rotation channels. Leaves (head, hands, toes) end in an End Site along
+  their T-pose direction (:data:`..body.TPOSE_DIRECTIONS`).
+* **Channels**: the root has ``Xposition Yposition Zposition`` (root OFFSET 0, so the channels are the
+  pelvis position) then three rotations; every other joint three rotations. Default order ``ZYX``
+  (``R = Rz·Ry·Rx``, intrinsic, the CMU/cgspeed order); Euler angles are unwrapped in time.
+* **Units**: centimetres by default (``units="m"``, ``"mm"``, … or metres per unit).
+* **Names**: MVN segment names by default, or a mapping ``{segment: joint name}`` (see :func:`bone_names`).
+
+Read back with :func:`..readers.read_take` (``mapping=readback_mapping(names)``, ``units=`` until the
+reader knows the MVN-names convention) it gives the same segment orientations wherever the body's
+first-child offsets point along :data:`..body.TPOSE_DIRECTIONS` (every body a reader produced; the
+default body's shoulders are the exception, see ``docs/batch.md``).
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from .. import body
+from .. import rotations as rot
+from ..readers.units import parse_units
+from ..take import Take, TakeError, resample
+from . import atomic_path
+
+#: Core → BVH axes: rotation of −90° about X, ``(x, y, z)_core → (x, z, −y)_bvh``.
+CORE_TO_BVH = rot.from_axis_angle(np.array([1.0, 0.0, 0.0]), -np.pi / 2)
+DEFAULT_ORDER = "ZYX"
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+
+
+def to_euler(q: np.ndarray, order: str = DEFAULT_ORDER) -> np.ndarray:
+    """Intrinsic Euler angles (radians) ``[..., 3]`` with ``R = R_order[0] · R_order[1] · R_order[2]``.
+
+    The inverse of :func:`..rotations.from_euler` for Tait–Bryan orders (all three axes differ);
+    at gimbal lock (middle angle ±90°) the last angle is set to 0.
+    """
+    order = order.upper()
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise ValueError(f"rotation order must be a permutation of XYZ, got {order!r}")
+    i, j, k = (_AXIS[a] for a in order)
+    s = 1.0 if (j - i) % 3 == 1 else -1.0
+    m = rot.to_matrix(q)
+    sb = np.clip(s * m[..., i, k], -1.0, 1.0)
+    b = np.arcsin(sb)
+    a = np.arctan2(-s * m[..., j, k], m[..., k, k])
+    c = np.arctan2(-s * m[..., i, j], m[..., i, i])
+    lock = np.sqrt(np.maximum(0.0, 1.0 - sb * sb)) < 1e-7
+    if np.any(lock):  # R = R_i(a) · R_j(±90°): read a from R · R_j(b)ᵀ
+        axis_j = np.zeros(3)
+        axis_j[j] = 1.0
+        rj = rot.to_matrix(rot.from_axis_angle(axis_j, b))
+        mm = m @ np.swapaxes(rj, -1, -2)
+        p, r = (i + 2) % 3, (i + 1) % 3
+        a = np.where(lock, np.arctan2(mm[..., p, r], mm[..., r, r]), a)
+        c = np.where(lock, 0.0, c)
+    return np.stack((a, b, c), axis=-1)
+
+
+def _core_to_bvh_quats(q: np.ndarray) -> np.ndarray:
+    """Express core-frame rotations in BVH axes: ``C · q · C⁻¹``."""
+    return rot.multiply(rot.multiply(CORE_TO_BVH, q), rot.conjugate(CORE_TO_BVH))
+
+
+def _core_to_bvh_vec(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return np.stack((v[..., 0], v[..., 2], -v[..., 1]), axis=-1)
+
+
+def check_names(names: Mapping[str, str] | None, source: str | Path | None = None) -> dict[str, str]:
+    """Full ``{segment: joint name}`` for all 23 segments (MVN names where ``names`` has none); validated."""
+    out = {s: s for s in body.SEGMENTS}
+    for seg, name in (names or {}).items():
+        if seg.startswith("__"):
+            continue
+        if seg not in body.INDEX:
+            raise TakeError(f"unknown MVN segment {seg!r} (expected one of {', '.join(body.SEGMENTS)})", source)
+        if not isinstance(name, str) or not name or any(ch.isspace() or ch in "{}" for ch in name):
+            raise TakeError(f"bone name for {seg} must be one word without spaces or braces, got {name!r}", source)
+        out[seg] = name
+    seen: dict[str, str] = {}
+    for seg, name in out.items():
+        if name in seen:
+            raise TakeError(f"bone name {name!r} is used for both {seen[name]} and {seg} (expected unique names)",
+                            source)
+        seen[name] = seg
+    return out
+
+
+def bone_names(path: str | Path) -> tuple[dict[str, str], str | float | None]:
+    """A bone-names file → ``(names for all 23 segments, units or None)``.
+
+    The file has the reader's mapping format (JSON or TOML, ``MVN segment = "joint name"``, optional
+    ``units``), so the exported BVH reads back with ``read_take(bvh, mapping=path)`` when it names all
+    23 segments. Segments it leaves out keep their MVN names.
+    """
+    from ..readers.skeleton_maps import load_mapping_file
+
+    table = load_mapping_file(path)
+    units = table.pop("__units__", None)
+    for seg, ref in table.items():
+        if not isinstance(ref, str):
+            raise TakeError(f"bone name for {seg} must be a single joint name (rotation/origin pairs are for reading)",
+                            path)
+    if units is not None:
+        parse_units(units)
+    return check_names(table, path), units
+
+
+def readback_mapping(names: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The reader mapping (``read_take(bvh, mapping=..., units="cm")``) for a file written with ``names``.
+
+    Units are passed to the reader separately: its mapping check currently rejects a ``units`` key.
+    """
+    return check_names(names)
+
+
+def _fmt(x: np.ndarray) -> str:
+    return " ".join(f"{v:.6f}" for v in np.asarray(x, dtype=float)) if np.ndim(x) else f"{float(x):.6f}"
+
+
+def bvh_text(quats: np.ndarray, root_pos_m: np.ndarray | None, offsets_m: np.ndarray, fps: float, *,
+             names: Mapping[str, str] | None = None, units: str | float = "cm", order: str = DEFAULT_ORDER) -> str:
+    """The BVH file as text (see the module docstring); ``quats [F, 23, 4]`` global, core frame."""
+    quats = np.asarray(quats, dtype=float)
+    if quats.ndim != 3 or quats.shape[1:] != (body.N_SEGMENTS, 4) or quats.shape[0] == 0:
+        raise ValueError(f"quats must be [F, {body.N_SEGMENTS}, 4] with F ≥ 1, got {quats.shape}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    n = quats.shape[0]
+    scale = 1.0 / parse_units(units)
+    order = order.upper()
+    names = check_names(names)
+    offsets = _core_to_bvh_vec(np.asarray(offsets_m, dtype=float)) * scale
+    leaf = body.leaf_lengths(offsets_m)
+    root = np.zeros((n, 3)) if root_pos_m is None else np.asarray(root_pos_m, dtype=float)
+
+    # Local rotations in BVH axes, Euler angles in degrees, continuous in time.
+    g = _core_to_bvh_quats(rot.normalize(quats))
+    parents = np.array(body.PARENTS)
+    g_parent = g[:, np.maximum(parents, 0)]
+    g_parent[:, parents < 0] = rot.identity()
+    local = rot.multiply(rot.conjugate(g_parent), g)
+    euler = np.degrees(np.unwrap(to_euler(local, order), axis=0))  # [F, 23, 3]
+    rot_channels = [f"{a}rotation" for a in order]
+
+    children: dict[int, list[int]] = {}
+    for s, p in enumerate(body.PARENTS):
+        children.setdefault(p, []).append(s)
+    lines = ["HIERARCHY"]
+    file_order: list[int] = []
+
+    def emit(s: int, depth: int) -> None:
+        pad = "\t" * depth
+        file_order.append(s)
+        kind = "ROOT" if body.PARENTS[s] < 0 else "JOINT"
+        lines.append(f"{pad}{kind} {names[body.SEGMENTS[s]]}")
+        lines.append(pad + "{")
+        off = np.zeros(3) if body.PARENTS[s] < 0 else offsets[s]
+        lines.append(f"{pad}\tOFFSET {_fmt(off)}")
+        chans = (["Xposition", "Yposition", "Zposition"] if body.PARENTS[s] < 0 else []) + rot_channels
+        lines.append(f"{pad}\tCHANNELS {len(chans)} {' '.join(chans)}")
+        for c in children.get(s, []):
+            emit(c, depth + 1)
+        if not children.get(s):
+            tip = _core_to_bvh_vec(body.TPOSE_DIRECTIONS[s] * leaf[s]) * scale
+            lines.extend([f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET {_fmt(tip)}", pad + "\t}"])
+        lines.append(pad + "}")
+
+    emit(0, 0)
+    motion = np.concatenate((_core_to_bvh_vec(root) * scale, euler[:, file_order].reshape(n, -1)), axis=1)
+    lines += ["MOTION", f"Frames: {n}", f"Frame Time: {1.0 / fps:.12f}"]
+    buf = io.StringIO()
+    np.savetxt(buf, motion, fmt="%.6f")
+    return "\n".join(lines) + "\n" + buf.getvalue()
+
+
+def write_bvh(path: str | Path, quats: np.ndarray, root_pos_m: np.ndarray | None, offsets_m: np.ndarray,
+              fps: float, *, names: Mapping[str, str] | None = None, units: str | float = "cm",
+              order: str = DEFAULT_ORDER) -> Path:
+    """Write a BVH of global orientations ``quats [F, 23, 4]`` (core frame) at ``fps``; atomic. Returns the path."""
+    text = bvh_text(quats, root_pos_m, offsets_m, fps, names=names, units=units, order=order)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return path
+
+
+def write_take_bvh(path: str | Path, take: Take, *, fps: float | None = None, **kwargs) -> Path:
+    """Write a full-body take (its own offsets, root and orientations) as BVH, resampled to ``fps`` if given."""
+    if take.segment_quats is None:
+        raise TakeError("the take has no full-body orientations to write (expected segment_quats)", take.source)
+    if fps is not None and abs(float(fps) - take.fps) > 1e-9:
+        take = resample(take, float(fps))
+    return write_bvh(path, take.segment_quats, take.root_pos_m, take.offsets(), take.fps, **kwargs)
+
+
+def write_estimate_bvh(path: str | Path, est, *, fps: float | None = None, **kwargs) -> Path:
+    """Write a pipeline ``Estimate`` (its smoothed pose on its body, with its root path) as BVH."""
+    take = Take(name=est.take.name, fps=est.fps, segment_quats=est.quats, root_pos_m=est.root_pos_m,
+                offsets_m=est.offsets_m, source=est.take.source)
+    return write_take_bvh(path, take, fps=fps, **kwargs)
