@@ -22,6 +22,12 @@ Method, per mapped segment ``j`` (``G`` = global rotation of its rotation joint)
   ``offset_child = T_parent⁻¹ · (p0_child − p0_parent)`` with ``p0`` the zero-pose origins
   in ``M0``. FK with these reproduces the source's joint positions wherever the joints
   between two mapped ones do not move relative to the parent.
+* Two refinements keep FK on the source where intermediate joints do move: a segment
+  whose child origin is reached through moving joints (two neck joints) is turned by the
+  shortest arc so its bone points at the child's real origin, and offsets between two
+  real joints are the take's mean local offset (``mean_t q_parent⁻¹ (p_child − p_parent)``),
+  equal to the zero-pose value on rigid chains and exact for constant intermediate
+  rotations (CC_Base_Pelvis holds 11.8° in every take).
 
 Missing segments follow the rules in :mod:`.readers.skeleton_maps` (spine slerp share).
 Leaf segments (Head, hands, toes) take their parent segment's correction ``T``: they
@@ -89,6 +95,13 @@ def _twist_refs(seg: int, d_t: np.ndarray) -> tuple[np.ndarray, ...]:
     """Twist references for a segment, preferred first: forward (left for feet and toes), then the others."""
     prefs = (body.LEFT, body.UP, body.FORWARD) if seg in _FEET else (body.FORWARD, body.UP, body.LEFT)
     return tuple(r for r in prefs if abs(np.dot(r, d_t)) < 0.9)
+
+
+def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Quaternions ``[..., 4]`` of the smallest rotation taking directions ``a`` onto ``b`` (``[..., 3]``)."""
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    return rot.normalize(np.concatenate((1.0 + np.sum(a * b, -1, keepdims=True), np.cross(a, b)), axis=-1))
 
 
 def resolve(mapping: Mapping, motion: SourceMotion) -> tuple[dict[int, int], dict[int, int]]:
@@ -227,11 +240,31 @@ def retarget(
         for k in range(ia + 1, ib):
             tcor[_SPINE[k]] = rot.slerp(tcor[a], tcor[b], (k - ia) / (ib - ia))
 
+    # T-pose offsets from the zero pose, metres (refined from the motion below where both ends are joints).
+    offsets = np.zeros((body.N_SEGMENTS, 3))
+    for s in range(1, body.N_SEGMENTS):
+        p = body.PARENTS[s]
+        offsets[s] = rot.rotate(rot.conjugate(tcor[p]), org[s] - org[p]) * units_m
+
     # Orientations.
     q = np.empty((n_frames, body.N_SEGMENTS, 4))
     for s, j in rj.items():
         post = rot.multiply(rot.conjugate(motion.rest_rot[j]), rot.multiply(m0, tcor[s]))
         q[:, s] = rot.multiply(rot.multiply(w, motion.rot[:, j]), post)
+    src = {s: rot.rotate(w, motion.pos[:, j]) * units_m for s, j in oj.items()}  # origins, core frame
+    for s in sorted(rj):
+        c = _CHILD.get(s)
+        if c is None or c not in oj or np.linalg.norm(offsets[c]) < 1e-6:
+            continue
+        # Aim: where joints between the rotation joint and the child move (two neck joints), turn the
+        # segment (shortest arc) so its bone still points at the child's real origin. A no-op on rigid chains.
+        q[:, s] = rot.multiply(_shortest_arc(rot.rotate(q[:, s], offsets[c]), src[c] - src[s]), q[:, s])
+    for s in range(1, body.N_SEGMENTS):
+        p = body.PARENTS[s]
+        if s in oj and p in rj and p in oj:
+            # Both ends are source joints: the mean local offset over the take (equal to the zero-pose
+            # value on rigid chains; exact when an intermediate joint holds a constant rotation).
+            offsets[s] = rot.rotate(rot.conjugate(q[:, p]), src[s] - src[p]).mean(axis=0)
     for a, b in zip(known[:-1], known[1:]):
         ia, ib = _SPINE.index(a), _SPINE.index(b)
         for k in range(ia + 1, ib):
@@ -244,11 +277,6 @@ def retarget(
     q[:1] = rot.canonical(q[:1])
     q = rot.make_continuous(q, axis=0)
 
-    # T-pose offsets, metres.
-    offsets = np.zeros((body.N_SEGMENTS, 3))
-    for s in range(1, body.N_SEGMENTS):
-        p = body.PARENTS[s]
-        offsets[s] = rot.rotate(rot.conjugate(tcor[p]), org[s] - org[p]) * units_m
     root = rot.rotate(w, motion.pos[:, oj[0]]) * units_m
 
     meta = dict(meta or {})

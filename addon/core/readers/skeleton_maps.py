@@ -171,6 +171,8 @@ def missing_required(mapping: Mapping[str, JointRef], joint_names: Iterable[str]
     names = set(joint_names)
     bad = [s for s in REQUIRED if s not in mapping]
     for seg, ref in mapping.items():
+        if seg.startswith("__"):
+            continue
         if not set((ref,) if isinstance(ref, str) else ref) <= names:
             bad.append(seg)
     return sorted(set(bad), key=lambda s: body.INDEX.get(s, 99))
