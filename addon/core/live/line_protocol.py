@@ -123,4 +123,4 @@ class LineDecoder:
         q = vals[keep]
         if len(keep):
             q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        return Packet(seq, self._time(t_us) * 1e-6, np.array([ids[k] for k in keep], dtype=int), q, host_time)
+        return Packet(seq, self._time(t_us) / 1e6, np.array([ids[k] for k in keep], dtype=int), q, host_time)
