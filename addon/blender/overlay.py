@@ -97,16 +97,21 @@ def _rect(x: float, y: float, w: float, h: float, color) -> None:
     batch.draw(sh)
 
 
-def _text(x: float, y: float, size: float, text: str, color=(1, 1, 1, 1)) -> None:
+def _text(x: float, y: float, size: float, text: str, color=(1, 1, 1, 1), x_max: float | None = None) -> float:
+    """Draw ``text`` at (x, y) unless it would pass ``x_max``; returns the x after it."""
     try:
         import blf
     except ImportError:  # pragma: no cover
-        return
+        return x
     font = 0
     blf.size(font, size)
+    width = blf.dimensions(font, text)[0]
+    if x_max is not None and x + width > x_max:
+        return x
     blf.color(font, *color)
     blf.position(font, x, y, 0)
     blf.draw(font, text)
+    return x + width
 
 
 def draw_readout(
@@ -140,10 +145,12 @@ def draw_readout(
             _lines("LINES", np.array([(cx, py), (cx, py + ph)]), color=(1.0, 1.0, 1.0, 0.95), width=1.5 * ui_scale)
         if text and n:
             e = errors[int(np.clip(cursor, 0, n - 1))]
-            c = error_colors(e.max(), threshold)
-            _text(px, py + ph + 5 * ui_scale, 11 * ui_scale,
-                  f"Knee error  L {e[0] * 100:5.1f} cm   R {e[1] * 100:5.1f} cm   (threshold {threshold * 100:.0f} cm)",
-                  (*c, 1.0))
+            ty, size, gap, x_max = py + ph + 5 * ui_scale, 11 * ui_scale, 8 * ui_scale, x + w - pad
+            tx = _text(px, ty, size, "Knee error", (0.9, 0.9, 0.9, 1.0), x_max) + gap
+            for k, (label, color) in enumerate((("L", LEFT_COLOR), ("R", RIGHT_COLOR))):
+                tx = _text(tx, ty, size, label + " ", color, x_max)
+                tx = _text(tx, ty, size, f"{e[k] * 100:.1f} cm", (*error_colors(e[k], threshold), 1.0), x_max) + gap
+            _text(tx, ty, size, f"threshold {threshold * 100:.0f} cm", (0.95, 0.35, 0.3, 1.0), x_max)
     finally:
         gpu.state.blend_set("NONE")
 
