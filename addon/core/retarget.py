@@ -30,8 +30,9 @@ Method, per mapped segment ``j`` (``G`` = global rotation of its rotation joint)
   rotations (CC_Base_Pelvis holds 11.8° in every take).
 
 Missing segments follow the rules in :mod:`.readers.skeleton_maps` (spine slerp share).
-Leaf segments (Head, hands, toes) take their parent segment's correction ``T``: they
-point like their parent in the T-pose.
+Leaf segments (Head, hands, toes) point at their source joint's End Site (or its most
+central child, e.g. the middle finger) in the zero pose; without one they take their
+parent segment's correction ``T`` (they point like their parent in the T-pose).
 """
 from __future__ import annotations
 
@@ -95,6 +96,23 @@ def _twist_refs(seg: int, d_t: np.ndarray) -> tuple[np.ndarray, ...]:
     """Twist references for a segment, preferred first: forward (left for feet and toes), then the others."""
     prefs = (body.LEFT, body.UP, body.FORWARD) if seg in _FEET else (body.FORWARD, body.UP, body.LEFT)
     return tuple(r for r in prefs if abs(np.dot(r, d_t)) < 0.9)
+
+
+def _leaf_tip(motion: SourceMotion, j: int) -> np.ndarray | None:
+    """Zero-pose point a leaf joint points at: its End Site, else its most central child; None if degenerate."""
+    base = motion.rest_pos[j]
+    if j in motion.end_sites and np.linalg.norm(motion.end_sites[j] - base) > 1e-6:
+        return motion.end_sites[j]
+    kids = [k for k, p in enumerate(motion.parents) if p == j]
+    offs = np.array([motion.rest_pos[k] - base for k in kids]).reshape(-1, 3)
+    lengths = np.linalg.norm(offs, axis=1)
+    if not kids or lengths.max() < 1e-6:
+        return None
+    mean = offs.mean(axis=0)
+    if np.linalg.norm(mean) < 1e-6:
+        return None
+    best = int(np.argmax(offs @ mean / np.maximum(lengths, 1e-12)))
+    return motion.rest_pos[kids[best]]
 
 
 def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -214,9 +232,14 @@ def retarget(
     have_t = np.zeros(body.N_SEGMENTS, bool)
     for s in range(body.N_SEGMENTS):
         child = _CHILD.get(s)
-        if child is None:
+        if s not in rj and s not in _SPINE:
+            continue  # a missing segment moves with its parent: it takes the parent's correction
+        if child is not None:
+            d0 = org[child] - org[s]
+        elif s in rj and (tip := _leaf_tip(motion, rj[s])) is not None:
+            d0 = rot.rotate(m0_inv, tip - motion.rest_pos[rj[s]])
+        else:
             continue
-        d0 = org[child] - org[s]
         if np.linalg.norm(d0) < 1e-6 * max(1.0, np.abs(org).max()):
             continue
         d0 = d0 / np.linalg.norm(d0)

@@ -193,11 +193,13 @@ def test_legs_flipped_rest_frames(tmp_path):
         L = np.linalg.norm(jt.offset)
         if jt.name not in ("Hips", "LHipJoint", "RHipJoint", "LeftUpLeg", "RightUpLeg", "LeftShoulder", "RightShoulder"):
             jt.offset = np.array([0.0, L, 0.0])
+        if jt.end_site is not None:
+            jt.end_site = np.array([0.0, np.linalg.norm(jt.end_site), 0.0])
     data = np.zeros((3, n_channels(J)))
     data[:, 1] = 17
     for side, s in (("Left", 1), ("Right", -1)):
         set_rot(data, J, f"{side}UpLeg", (180.0, 0, 0))  # up → down about forward (+Z): flips the leg's left
-        set_rot(data, J, f"{side}ToeBase", (0, 0, 0))
+        set_rot(data, J, f"{side}ToeBase", (0, 0, 20.2))  # toes flat (horizontal)
         set_rot(data, J, f"{side}Foot", (0, 0, 90 - 20.2))  # in the flipped leg: up → forward, 20° down
         set_rot(data, J, f"{side}Arm", (-90.0 * s, 0, 0))
     t = B.read_bvh(write(tmp_path, "up.bvh", J, data))

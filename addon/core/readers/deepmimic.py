@@ -9,7 +9,7 @@ limits are [−π, 0], so flexion is negative about z, the body's right side bei
 
 Skeleton offsets are DeepMimic's ``humanoid3d.txt`` (metres). Two virtual end points are
 added for the MVN leaves: a head point 0.10 m above the neck joint and a toe (ball of the
-foot) 0.13 m forward and 0.05 m below the ankle, from the humanoid's foot box. The rig has
+foot) 0.13 m forward and 0.048 m below the ankle (the humanoid's foot box, at the default body's 20° foot pitch). The rig has
 no clavicles (the MVN shoulders move with T8) and one spine joint (see the spine share in
 :mod:`.skeleton_maps`). The zero pose stands with the arms hanging down.
 """
@@ -25,6 +25,7 @@ from ..retarget import SourceMotion, retarget
 from ..take import Take, TakeError
 from . import skeleton_maps as maps
 
+_TOE = (0.13, -0.13 * 0.039 / 0.106, 0.0)  # the default body's foot pitch (ankle → ball ≈ 20° down)
 #: (name, parent, offset m, kind) in humanoid3d.txt order plus the virtual end points.
 SKELETON: tuple[tuple[str, int, tuple[float, float, float], str], ...] = (
     ("root", -1, (0.0, 0.0, 0.0), "root"),
@@ -43,8 +44,8 @@ SKELETON: tuple[tuple[str, int, tuple[float, float, float], str], ...] = (
     ("left_elbow", 12, (0.0, -0.274788, 0.0), "revolute"),
     ("left_wrist", 13, (0.0, -0.258947, 0.0), "fixed"),
     ("head_end", 2, (0.0, 0.10, 0.0), "fixed"),
-    ("right_toe_end", 5, (0.13, -0.05, 0.0), "fixed"),
-    ("left_toe_end", 11, (0.13, -0.05, 0.0), "fixed"),
+    ("right_toe_end", 5, _TOE, "fixed"),
+    ("left_toe_end", 11, _TOE, "fixed"),
 )
 #: Frame columns of each animated joint, after duration (1) + root position (3).
 _ORDER = ("root", "chest", "neck", "right_hip", "right_knee", "right_ankle", "right_shoulder", "right_elbow",
