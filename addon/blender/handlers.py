@@ -1,14 +1,14 @@
 """Frame-change handler: the knee bones' colour follows the current frame's knee error.
 
 Registered on ``frame_change_post`` (persistent across file loads), removed on unregister.
-Touches only the pose-bone colours of SparsePose estimate armatures in the scene.
+Touches only the knee colours (pose bones, preview-mesh materials) of SparsePose estimates in the scene.
 """
 from __future__ import annotations
 
 import bpy
 from bpy.app.handlers import persistent
 
-from . import armature, preferences, state
+from . import armature, body_mesh, preferences, state
 
 
 def update_knee_colors(obj: bpy.types.Object, frame: float) -> bool:
@@ -18,7 +18,9 @@ def update_knee_colors(obj: bpy.types.Object, frame: float) -> bool:
     s = state.series(obj)
     if s is None:
         return False
-    armature.set_knee_colors(obj, error_colors(s.at(frame), preferences.get().overlay_threshold))
+    colors = error_colors(s.at(frame), preferences.get().overlay_threshold)
+    armature.set_knee_colors(obj, colors)
+    body_mesh.set_knee_colors(obj, colors)
     return True
 
 

@@ -1,0 +1,1 @@
+"""Benchmarks (importable; nothing runs at import)."""
