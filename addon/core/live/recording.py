@@ -111,10 +111,10 @@ class Recorder:
         """One frame: calibrated global orientations ``[5, 4]`` and ``valid [5]``."""
         if self._t0 is None:
             self._t0 = device_time_s
-        t = device_time_s - self._t0
+        t = round(device_time_s - self._t0, 6)  # the journal's resolution: memory and file hold equal values
         if self._t and t <= self._t[-1]:
             return  # device time must increase; a repeated stamp is not a new frame
-        q = np.where(valid[:, None], quats, rot.identity())
+        q = np.round(np.where(valid[:, None], quats, rot.identity()), 7)
         self._t.append(t)
         self._q.append(q)
         self._v.append(np.array(valid, bool))
