@@ -119,7 +119,7 @@ CONVENTIONS: dict[str, dict] = {
         "map": {
             "Pelvis": "root", "L5": "lowerback", "T12": "upperback", "T8": "thorax",
             "Neck": ("upperneck", "lowerneck"), "Head": "head",
-            **_lr({"Shoulder": "{l}clavicle", "UpperArm": "{l}humerus", "ForeArm": "{l}radius", "Hand": "{l}wrist",
+            **_lr({"Shoulder": "{l}clavicle", "UpperArm": "{l}humerus", "ForeArm": "{l}radius", "Hand": "{l}hand",
                    "UpperLeg": "{l}femur", "LowerLeg": "{l}tibia", "Foot": "{l}foot", "Toe": "{l}toes"}),
         },
         "units_m": None, "drop_first_frame": False,
