@@ -1,0 +1,264 @@
+"""Import operator on real takes (BVH, ASF/AMC, CSV), knee error storage, cleanup loop, options."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon.blender import armature, bake, cleanup, compat, importer, overlay, state  # noqa: E402
+from addon.core import body  # noqa: E402
+
+
+def _core_missing() -> str | None:
+    try:
+        from addon.core import metrics, network, pipeline, smoothing  # noqa: F401
+        from addon.core.readers import read_take, write_sensor_csv  # noqa: F401
+    except ImportError as exc:
+        return f"core pipeline not importable yet: {exc}"
+    if not network.DEFAULT_MODEL.is_file():
+        return f"no model at {network.DEFAULT_MODEL}"
+    return None
+
+
+pytestmark = pytest.mark.skipif(_core_missing() is not None, reason=str(_core_missing()))
+
+BVH = "cmu_iclone/002/002_01.bvh"
+
+
+def imported(path, **kw) -> bpy.types.Object:
+    res = bpy.ops.sparsepose.import_take(filepath=str(path), **kw)
+    assert res == {"FINISHED"}
+    obj = bpy.context.active_object
+    assert obj.sparsepose.role == "ESTIMATE"
+    return obj
+
+
+def curve_values(obj, path: str, index: int = 0) -> np.ndarray:
+    fc = compat.channels(obj).find(path, index)
+    co = np.empty(2 * len(fc.keyframe_points), np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    return co.reshape(-1, 2)
+
+
+def knee_curves(obj) -> np.ndarray:
+    return np.stack([curve_values(obj, f'["{p}"]')[:, 1] for p in (state.PROP_LEFT, state.PROP_RIGHT)], 1)
+
+
+def check_one_key_per_frame(obj, n: int, frame_start: int = 1) -> None:
+    ch = compat.channels(obj)
+    assert len(ch.fcurves) >= 23 * 4 + 3
+    frames = np.arange(frame_start, frame_start + n, dtype=np.float32)
+    for fc in ch.fcurves:
+        co = np.empty(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        assert np.array_equal(co[0::2], frames), fc.data_path
+
+
+def test_import_bvh_operator(scene, shared_data, capfd):
+    obj = imported(shared_data / BVH)
+    est = state.get(obj)
+    assert est is not None and est.reference_quats is not None
+    assert sorted(obj.data.bones.keys()) == sorted(body.SEGMENTS)
+    ref = obj.sparsepose.reference
+    assert ref is not None and ref.sparsepose.role == "REFERENCE" and ref.sparsepose.estimate == obj
+    assert ref.data.display_type != obj.data.display_type
+    check_one_key_per_frame(obj, est.n_frames)
+    check_one_key_per_frame(ref, est.n_frames)
+    assert (scene.frame_start, scene.frame_end) == (1, est.n_frames)
+    assert f"{est.n_frames} frames" in capfd.readouterr().out
+
+
+def test_stored_knee_error_equals_core_metric(scene, shared_data):
+    from addon.core import metrics
+
+    obj = imported(shared_data / BVH)
+    est = state.get(obj)
+    want = metrics.knee_error_per_frame(est.quats, est.reference_quats, est.reference_offsets_m, est.root_pos_m)
+    assert np.allclose(knee_curves(obj), want, atol=1e-6)
+    assert np.allclose(est.knee_error, want)
+    assert obj[state.PROP_MEAN] == pytest.approx(float(np.mean(want)), rel=1e-6)
+    assert obj[state.PROP_MAX] == pytest.approx(float(np.max(want)), rel=1e-6)
+    scene.frame_set(40)  # animated custom properties evaluate like any channel
+    assert obj[state.PROP_LEFT] == pytest.approx(want[39, 0], abs=1e-6)
+
+
+def test_evaluated_pose_is_the_estimate(scene, shared_data):
+    obj = imported(shared_data / BVH)
+    est = state.get(obj)
+    for frame in (1, est.n_frames // 2):
+        scene.frame_set(frame)
+        dg = bpy.context.evaluated_depsgraph_get()
+        for o, q, off in ((obj, est.quats, est.offsets_m),
+                          (obj.sparsepose.reference, est.reference_quats, est.reference_offsets_m)):
+            ev = o.evaluated_get(dg)
+            heads = np.array([tuple(ev.pose.bones[n].head) for n in body.SEGMENTS])
+            fk = body.forward_kinematics(q[frame - 1], off, est.root_pos_m[frame - 1])
+            assert np.allclose(heads, fk, atol=1e-4)
+
+
+def test_import_asf_amc(scene, shared_data):
+    obj = imported(shared_data / "cmu_asfamc/02/02_01.amc", asf_path=str(shared_data / "cmu_asfamc/12/12.asf"))
+    est = state.get(obj)
+    check_one_key_per_frame(obj, est.n_frames)
+    assert est.knee_error is not None and np.isfinite(est.knee_error).all()
+
+
+def test_import_amc_finds_its_asf(scene, shared_data):
+    obj = imported(shared_data / "hdm05/dg/HDM_dg_06-03_03_120.amc")
+    assert state.get(obj).n_frames > 50  # 1.7 s at 120 Hz, resampled to the model's 60 Hz
+
+
+def test_import_csv_with_reference_file(scene, shared_data, tmp_path):
+    from addon.core.readers import read_take, write_sensor_csv
+
+    bvh = shared_data / BVH
+    csv = tmp_path / "002_01_sensors.csv"
+    write_sensor_csv(csv, read_take(bvh))
+    obj = imported(csv)
+    assert state.get(obj).knee_error is None and obj.sparsepose.reference is None
+    assert state.PROP_MEAN not in obj.keys()
+    obj2 = imported(csv, reference_path=str(bvh))
+    est = state.get(obj2)
+    assert est.knee_error is not None and obj2.sparsepose.reference is not None
+    assert 0.0 < obj2[state.PROP_MEAN] < 0.5
+    check_one_key_per_frame(obj2, est.n_frames)
+
+
+def test_without_take_reference(scene, shared_data):
+    obj = imported(shared_data / BVH, use_take_reference=False)
+    assert obj.sparsepose.reference is None and state.get(obj).knee_error is None
+
+
+@pytest.mark.parametrize("content, suffix", [("HIERARCHY\nROOT Hips\n{\n", ".bvh"), ("not,a,recording\n1,2\n", ".csv")])
+def test_bad_input_reports_and_leaves_the_scene(scene, tmp_path, content, suffix):
+    bad = tmp_path / f"broken{suffix}"
+    bad.write_text(content)
+    before = (len(bpy.data.objects), len(bpy.data.actions), len(bpy.data.armatures), scene.frame_end)
+    with pytest.raises(RuntimeError) as err:
+        bpy.ops.sparsepose.import_take(filepath=str(bad))
+    assert "broken" in str(err.value)  # the TakeError names the file
+    assert (len(bpy.data.objects), len(bpy.data.actions), len(bpy.data.armatures), scene.frame_end) == before
+
+
+def test_missing_file(scene, tmp_path):
+    with pytest.raises(RuntimeError, match="not found"):
+        bpy.ops.sparsepose.import_take(filepath=str(tmp_path / "nope.bvh"))
+    assert len(bpy.data.objects) == 0
+
+
+def test_resmoothing_changes_curves_and_error(scene, shared_data):
+    obj = imported(shared_data / BVH, smoothing_mode="rts")
+    path = 'pose.bones["LeftLowerLeg"].rotation_quaternion'
+    rot_before, err_before, mean_before = curve_values(obj, path, 1), knee_curves(obj), obj[state.PROP_MEAN]
+    action = obj.animation_data.action
+    obj.sparsepose.smoothing_mode = "none"  # the panel's property: update → re-filter → re-bake
+    assert state.get(obj).mode == "none"
+    assert obj.animation_data.action == action  # curves refilled in place
+    assert not np.allclose(curve_values(obj, path, 1), rot_before)
+    assert not np.allclose(knee_curves(obj), err_before)
+    assert obj[state.PROP_MEAN] != mean_before
+    assert np.allclose(state.series(obj).errors, knee_curves(obj), atol=1e-6)
+    est = state.get(obj)
+    assert np.allclose(knee_curves(obj), est.knee_error, atol=1e-6)
+    check_one_key_per_frame(obj, est.n_frames)
+    before = curve_values(obj, path, 1)
+    obj.sparsepose.smoothing_mode = "rts"
+    obj.sparsepose.smoothing_strength = 0.95
+    assert state.get(obj).strength == pytest.approx(0.95)
+    assert not np.allclose(curve_values(obj, path, 1), before)
+
+
+def test_resmooth_after_reload_rereads_the_take(scene, shared_data):
+    obj = imported(shared_data / BVH)
+    want = knee_curves(obj)
+    state.clear()  # as after reopening the .blend: the network output is gone
+    assert state.get(obj) is None
+    assert bpy.ops.sparsepose.resmooth() == {"FINISHED"}
+    assert state.get(obj) is not None
+    assert np.allclose(knee_curves(obj), want, atol=1e-6)
+
+
+def test_resmooth_one_minute_take_is_interactive(scene):
+    from addon.core import pipeline, synthetic
+
+    take = synthetic.walking_take(seconds=60.0)
+    opts = importer.ImportOptions(mode="rts")
+    est = pipeline.estimate(take, importer.load_model(), "rts")
+    res = importer.build(bpy.context, est, opts, source="")
+    assert res.frames == 3600
+    obj = res.obj
+    cleanup.resmooth_object(obj, mode="kalman")  # warm-up (first call imports the filters)
+    times = []
+    for mode, strength in (("rts", 0.3), ("kalman", 0.7), ("rts", 0.6)):
+        t = time.perf_counter()
+        cleanup.resmooth_object(obj, mode=mode, strength=strength)
+        times.append(time.perf_counter() - t)
+    print(f"re-smooth + re-bake of a one-minute take: {min(times) * 1000:.0f} ms (best of 3)")
+    assert min(times) < 1.0
+
+
+def test_reuse_selected_armature(scene, shared_data):
+    obj = imported(shared_data / BVH)
+    n_objects = len(bpy.data.objects)
+    obj2 = imported(shared_data / "cmu_iclone/002/002_02.bvh", target="REUSE")
+    assert obj2 == obj and len(bpy.data.objects) == n_objects
+    check_one_key_per_frame(obj, state.get(obj).n_frames)
+
+
+def test_reuse_without_sparsepose_selection_cancels(scene, shared_data):
+    bpy.ops.object.empty_add()
+    with pytest.raises(RuntimeError, match="not a SparsePose armature"):
+        bpy.ops.sparsepose.import_take(filepath=str(shared_data / BVH), target="REUSE")
+
+
+def test_frame_rate_options(scene, shared_data):
+    scene.render.fps = 24
+    obj = imported(shared_data / BVH, frame_start=101)
+    est = state.get(obj)
+    n = len(curve_values(obj, 'pose.bones["Pelvis"].location'))
+    assert n == len(bake.retime(est.fps, 24.0, est.n_frames)[0])
+    assert scene.frame_start == 101 and scene.frame_end == 100 + n
+    assert abs(n / 24.0 - est.n_frames / est.fps) < 2 / 24
+    obj2 = imported(shared_data / BVH, fps_mode="SCENE")
+    assert importer.scene_fps(scene) == pytest.approx(state.get(obj2).fps)
+    check_one_key_per_frame(obj2, state.get(obj2).n_frames)
+
+
+def test_body_height_option(scene, shared_data):
+    obj = imported(shared_data / BVH, body="HEIGHT", height_m=1.5)
+    _, heads = armature.rest_pose(obj)
+    off = heads - heads[np.maximum(np.array(body.PARENTS), 0)]
+    off[0] = 0
+    assert body.body_height(off) == pytest.approx(1.5, rel=1e-3)
+
+
+def test_knee_colours_follow_the_frame(scene, shared_data):
+    obj = imported(shared_data / BVH)
+    s = state.series(obj)
+    k = int(np.argmax(s.errors[:, 0]))
+    for frame in (int(s.frames[0]) + int(np.argmin(s.errors[:, 0])), int(s.frames[0]) + k):
+        scene.frame_set(frame)
+        want = overlay.error_colors(s.at(frame)[0], 0.10)
+        got = np.array(obj.pose.bones["LeftLowerLeg"].color.custom.normal)
+        assert obj.pose.bones["LeftLowerLeg"].color.palette == "CUSTOM"
+        assert np.allclose(got, want, atol=1e-3)
+
+
+def test_knee_error_survives_save_and_reload(scene, shared_data, tmp_path):
+    obj = imported(shared_data / BVH)
+    want = knee_curves(obj)
+    name = obj.name
+    path = tmp_path / "take.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    state.clear()
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    obj = bpy.data.objects[name]
+    assert np.allclose(knee_curves(obj), want)
+    assert state.PROP_MEAN in obj.keys()
+    s = state.series(obj)  # rebuilt from the curves for the overlay
+    assert s is not None and np.allclose(s.errors, want)
+    assert obj.sparsepose.reference is not None
