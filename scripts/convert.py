@@ -1,0 +1,180 @@
+#!/usr/bin/env python
+"""Convert takes (four-sensor CSV, BVH, ASF/AMC, MVNX; files or folders) to .blend files in batch.
+
+    .venv/bin/python scripts/convert.py TAKES... --out DIR [options]
+    blender --background --python scripts/convert.py -- TAKES... --out DIR [options]
+
+Per take: DIR/<take>.blend (estimated armature with its action and knee-error curves, the
+reference armature when there is one, the scene's frame range); --format bvh adds <take>.bvh,
+--plots <take>_knee_error.png, --report DIR/report.json and report.csv. A CSV take's reference
+is found beside it by name (walk.csv + walk.bvh or walk_reference.bvh; docs/batch.md).
+
+Exit codes: 0 all converted, 1 some failed (listed on stderr and in the report), 2 bad arguments.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+# Inside the Blender executable bpy is loaded before this script runs; under a plain Python it is not yet.
+INSIDE_BLENDER = "bpy" in sys.modules
+
+import argparse  # noqa: E402
+import functools  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+from dataclasses import asdict, replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from addon.core import batch  # noqa: E402
+
+WORKER_MODULE = "addon.blender.batch_convert"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="convert.py", description=__doc__.split("\n\n")[0],
+        epilog="Inside Blender put the script's arguments after '--'. See docs/batch.md.",
+    )
+    p.add_argument("inputs", nargs="+", metavar="TAKE", help="take files or folders (searched recursively)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if needed)")
+    p.add_argument("--reference", metavar="FILE", help="full-body reference for the one CSV take given")
+    p.add_argument("--model", metavar="FILE", help="network .onnx (with its .json beside it); default: the shipped one")
+    p.add_argument("--smoothing", default="rts", choices=batch.smoothing_modes(), help="smoothing mode (default rts)")
+    p.add_argument("--strength", type=float, metavar="S", help="smoothing strength 0…1 (default: the model's tuned one)")
+    p.add_argument("--fps", type=float, metavar="HZ", help="frame rate of the scene and the BVH (default: the model's)")
+    p.add_argument("--format", action="append", choices=("blend", "bvh"), default=[],
+                   help="bvh: also write <take>.bvh (a .blend is always written)")
+    p.add_argument("--bone-names", metavar="FILE",
+                   help="JSON/TOML MVN segment = BVH joint name (and optional units) for the BVH; implies --format bvh")
+    p.add_argument("--report", action="store_true", help="write report.json and report.csv")
+    p.add_argument("--plots", action="store_true", help="write <take>_knee_error.png (paper Figure 2 style)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="convert N takes at a time (processes)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (failures still go to stderr)")
+    p.add_argument("--_worker", nargs=2, metavar=("JOB", "RESULT"), help=argparse.SUPPRESS)
+    return p
+
+
+def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batch.Job]]:
+    """Arguments → (args, options, jobs). Bad arguments exit 2 with the usage message."""
+    parser = build_parser()
+    if "--_worker" in argv:  # one take for a parent running inside the Blender executable
+        i = argv.index("--_worker")
+        ns = argparse.Namespace(_worker=argv[i + 1:i + 3], quiet=True)
+        return ns, None, []  # type: ignore[return-value]
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
+    if args.strength is not None and not 0.0 <= args.strength <= 1.0:
+        parser.error(f"--strength must be between 0 and 1, got {args.strength:g}")
+    if args.fps is not None and not args.fps > 0:
+        parser.error(f"--fps must be positive, got {args.fps:g}")
+    model = Path(args.model) if args.model else None
+    if model is not None and not model.is_file():
+        parser.error(f"--model {model}: file not found (expected an .onnx file with its .json beside it)")
+    if model is None:
+        from addon.core.network import DEFAULT_MODEL
+
+        if not DEFAULT_MODEL.is_file():
+            parser.error(f"no model: {DEFAULT_MODEL} not found (train one with scripts/train.py or pass --model)")
+    names, bvh_units = None, "cm"
+    if args.bone_names:
+        from addon.core.writers.bvh import bone_names
+
+        try:
+            names, units = bone_names(args.bone_names)
+        except ValueError as exc:  # TakeError names the file
+            parser.error(f"--bone-names: {exc}")
+        bvh_units = units if units is not None else "cm"
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out}: exists and is not a folder")
+    options = batch.Options(
+        out_dir=str(out), model=str(model.resolve()) if model else None, mode=args.smoothing,
+        strength=args.strength, fps=args.fps, bvh="bvh" in args.format or bool(args.bone_names), bone_names=names,
+        bvh_units=bvh_units, plots=args.plots,
+    )
+    try:
+        jobs = batch.plan_jobs(args.inputs, options, args.reference)
+    except (FileNotFoundError, ValueError) as exc:
+        parser.error(str(exc))
+    return args, options, jobs
+
+
+def _worker_once(job_file: str, result_file: str) -> int:
+    """Convert the one job in ``job_file`` and write its result (the Blender-executable pool's worker)."""
+    from addon.blender import batch_convert
+
+    data = json.loads(Path(job_file).read_text())
+    job = batch.Job(**{**data, "options": batch.Options(**data["options"])})
+    result = batch_convert.convert(job)
+    Path(result_file).write_text(json.dumps(asdict(result)))
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    args, options, jobs = parse(argv)
+    if getattr(args, "_worker", None):
+        return _worker_once(*args._worker)
+    t0 = time.perf_counter()
+    if options.plots:
+        from addon.core.report import plots_available
+
+        if not plots_available():
+            print("convert.py: --plots: matplotlib is not installed in this Python, so no plots are written "
+                  "(everything else is)", file=sys.stderr)
+            options = replace(options, plots=False)
+            jobs = [replace(j, options=options) for j in jobs]
+    Path(options.out_dir).mkdir(parents=True, exist_ok=True)
+
+    def on_result(r: batch.Result, done: int, total: int) -> None:
+        if not r.ok:
+            print(batch.progress_line(r, done, total), file=sys.stderr, flush=True)
+        elif not args.quiet:
+            print(batch.progress_line(r, done, total), flush=True)
+
+    if INSIDE_BLENDER and args.jobs > 1 and len(jobs) > 1:
+        import bpy
+
+        cmd = [bpy.app.binary_path, "--background", "--factory-startup", "--python", str(Path(__file__).resolve()), "--"]
+        results = batch.run_jobs(jobs, functools.partial(batch.subprocess_worker, cmd), args.jobs, threads=True,
+                                 on_result=on_result)
+    else:
+        worker = functools.partial(batch.call_in, WORKER_MODULE, "convert")
+        init = functools.partial(batch.call_in, WORKER_MODULE, "init_worker")
+        results = batch.run_jobs(jobs, worker, args.jobs, initializer=init, on_result=on_result)
+    seconds = time.perf_counter() - t0
+    if args.report:
+        batch.write_reports(options.out_dir, results, options, seconds)
+    failed = [r for r in results if not r.ok]
+    if failed and len(results) > 1:
+        print(f"convert.py: {len(failed)} of {len(results)} takes failed:", file=sys.stderr)
+        for r in failed:
+            print(f"  {r.source}: {r.error}", file=sys.stderr)
+    if not args.quiet:
+        print(batch.summary_line(results, seconds, options.out_dir), flush=True)
+    return batch.exit_code(results)
+
+
+def _exit(code: int) -> None:
+    """Leave with ``code``. With bpy loaded: flush and ``os._exit`` (bpy exit pitfalls, blender-facts §1)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if "bpy" in sys.modules:
+        os._exit(code)
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    try:
+        rc = main(batch.script_args(sys.argv, INSIDE_BLENDER))
+    except SystemExit as exc:  # argparse: usage message already printed
+        rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else batch.EXIT_USAGE)
+    except KeyboardInterrupt:
+        print("convert.py: interrupted", file=sys.stderr)
+        rc = 130
+    _exit(rc)
