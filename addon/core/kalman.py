@@ -1,0 +1,780 @@
+"""Error-state constant-angular-velocity Kalman filter and RTS smoother for segment orientations.
+
+The filter of Wouda et al. (2019), method.md §1, with filterpy's names (x, P, F, H, Q, R, K).
+Per segment the nominal state is an orientation ``q̂`` and an angular velocity ``ω̂`` (rad/s,
+body frame: ``q_true = q̂ ⊗ δq``); the error state per axis is ``x = [δθ, δθ̇]``::
+
+    predict   q̂⁻ = q̂ ⊗ Exp(ω̂ Δt)              P⁻ = F P Fᵀ + Q,   F = [[1, Δt], [0, 1]]
+    measure   z = Log(q̂⁻⁻¹ ⊗ q_meas)  (short path),   H = [1, 0],   S = P⁻₀₀ + R
+    update    K = P⁻ Hᵀ / S,  x = K z,  q̂ = q̂⁻ ⊗ Exp(x_θ),  ω̂ = ω̂ + x_ω,  P = (I − K H) P⁻
+
+``Q = σa² q_scale [[Δt⁴/4, Δt³/2], [Δt³/2, Δt²]]`` (white angular acceleration). With diagonal R
+and Q every segment axis is an independent 2-state filter, so the covariances are stored as
+three arrays ``p00, p01, p11`` of shape ``[frames, K, 3]``.
+
+Speed. The only sequential dimension is time, and a Python loop over every frame of an hour
+take is too slow, so the batch functions use :func:`run_blocked`: the take is cut into blocks
+that are filtered side by side (one numpy call covers all blocks), each block starting a
+warm-up stretch early from a guess. A stable filter forgets its initial state geometrically,
+so after the warm-up every block is on the sequential trajectory; this is *checked* (each
+block's state where it starts is compared with the previous block's end state) and blocks
+that disagree are re-run from the exact state. The result is the sequential recursion to
+~1e-12, the numbers :class:`KalmanStep` produces one frame at a time.
+
+Internally the velocity is kept per frame (``v = ω Δt``, rad/frame), which makes ``F = [[1, 1],
+[0, 1]]``; covariances in :class:`KalmanResult` use those per-frame units (see its docstring).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import rotations as rot
+
+#: Prior of the error state before the first measurement: an uninformative angle variance
+#: (rad²), so the first valid measurement is taken as it is, and an angular-velocity sd (rad/s).
+P0_ANGLE_VAR = 1e6
+P0_OMEGA_SD = 10.0
+
+_TINY = 1e-300
+
+State = tuple  # tuple of arrays, each with the block (batch) axis first
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclass
+class FilterParams:
+    """Noise parameters of the filter, estimated on validation data and stored with the model.
+
+    Attributes:
+        r_var: ``[K, 3]`` measurement-noise variance per segment and axis, rad².
+        sigma_a2: ``[K, 3]`` variance of the white angular acceleration, rad²/s⁴.
+        var_ref: ``[K, 3]`` or None: the network's mean predicted variance on the same validation
+            data; the confidence modes scale ``R`` by ``variance / var_ref`` (see :mod:`smoothing`).
+    """
+
+    r_var: np.ndarray
+    sigma_a2: np.ndarray
+    var_ref: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.r_var = np.asarray(self.r_var, dtype=float)
+        self.sigma_a2 = np.asarray(self.sigma_a2, dtype=float)
+        if self.var_ref is not None:
+            self.var_ref = np.asarray(self.var_ref, dtype=float)
+        if self.r_var.shape[-1:] != (3,) or self.sigma_a2.shape[-1:] != (3,):
+            raise ValueError(f"r_var and sigma_a2 must be [K, 3], got {self.r_var.shape} and {self.sigma_a2.shape}")
+        if not (np.all(self.r_var > 0) and np.all(self.sigma_a2 > 0)):
+            raise ValueError("r_var and sigma_a2 must be positive")
+
+    @classmethod
+    def default(cls, n_segments: int = 23, r_sd_deg: float = 5.0, sigma_a: float = 30.0) -> "FilterParams":
+        """Placeholder parameters for when no model metadata is at hand: ``r_sd_deg`` per axis, ``sigma_a`` rad/s²."""
+        return cls(np.full((n_segments, 3), math.radians(r_sd_deg) ** 2), np.full((n_segments, 3), sigma_a**2))
+
+    def to_dict(self) -> dict:
+        """JSON-ready ``{"r_var": [[...]], "sigma_a2": [[...]], "var_ref": ... | None}`` (rad², rad²/s⁴)."""
+        return {
+            "r_var": self.r_var.tolist(),
+            "sigma_a2": self.sigma_a2.tolist(),
+            "var_ref": None if self.var_ref is None else self.var_ref.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FilterParams":
+        """Inverse of :meth:`to_dict` (``var_ref`` optional)."""
+        return cls(np.asarray(d["r_var"], float), np.asarray(d["sigma_a2"], float),
+                   None if d.get("var_ref") is None else np.asarray(d["var_ref"], float))
+
+
+def _as_take_list(x: np.ndarray | Sequence[np.ndarray]) -> list[np.ndarray]:
+    if isinstance(x, np.ndarray):
+        return [x]
+    return [np.asarray(a, dtype=float) for a in x]
+
+
+def estimate_r_var(net_quats: np.ndarray | Sequence[np.ndarray], ref_quats: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+    """Measurement-noise variance ``[K, 3]`` (rad²): variance of ``Log(q_ref⁻¹ ⊗ q_net)`` per segment and axis.
+
+    ``net_quats`` and ``ref_quats`` are ``[F, K, 4]`` (pelvis-relative) or lists of such arrays,
+    one per take, paired element by element; all frames are pooled.
+    """
+    nets, refs = _as_take_list(net_quats), _as_take_list(ref_quats)
+    if len(nets) != len(refs):
+        raise ValueError(f"{len(nets)} network takes but {len(refs)} reference takes")
+    errs = []
+    for n, r in zip(nets, refs):
+        if n.shape != r.shape:
+            raise ValueError(f"network output {n.shape} and reference {r.shape} differ in shape")
+        errs.append(rot.log(rot.multiply(rot.conjugate(r), n)).reshape(-1, n.shape[-2], 3))
+    e = np.concatenate(errs, axis=0) if errs else np.zeros((0, 1, 3))
+    if e.shape[0] < 2:
+        raise ValueError("estimate_r_var needs at least 2 frames")
+    return np.maximum(np.var(e, axis=0), 1e-12)
+
+
+def estimate_sigma_a2(ref_quats: np.ndarray | Sequence[np.ndarray], fps: float) -> np.ndarray:
+    """White-angular-acceleration variance ``[K, 3]`` (rad²/s⁴) of ground-truth orientations.
+
+    Angular velocity per frame is the body-frame increment ``Log(q_t⁻¹ ⊗ q_t+1)·fps``; its
+    difference times fps is the acceleration. ``ref_quats`` is ``[F, K, 4]`` or a list of takes:
+    differences never cross a take boundary; takes shorter than 3 frames add nothing.
+    """
+    acc = []
+    for q in _as_take_list(ref_quats):
+        if q.shape[0] < 3:
+            continue
+        w = rot.log(rot.multiply(rot.conjugate(q[:-1]), q[1:])) * fps
+        acc.append((w[1:] - w[:-1]).reshape(-1, q.shape[-2], 3) * fps)
+    if not acc or sum(a.shape[0] for a in acc) < 2:
+        raise ValueError("estimate_sigma_a2 needs takes of at least 3 frames (4 frames in all)")
+    return np.maximum(np.var(np.concatenate(acc, axis=0), axis=0), 1e-12)
+
+
+def process_noise(params: FilterParams, dt: float, q_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q00, q01, q11)`` of Q, ``[K, 3]`` each, in per-frame units (angle rad, velocity rad/frame)."""
+    q = params.sigma_a2 * (float(q_scale) * dt**4)
+    return 0.25 * q, 0.5 * q, q
+
+
+# --------------------------------------------------------------------------- steady state
+
+
+def steady_state_gains(r_var: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steady-state gains ``(k0, k1)`` (per-frame units) of the filter, closed form.
+
+    ``q = σa² q_scale Δt⁴`` and ``r_var`` broadcast. This is the α-β filter of the
+    discrete white-noise-acceleration model (Kalata 1984): tracking index ``λ = sqrt(q / r)``,
+    ``u = sqrt(1 − α)`` solves ``u² − (2 + λ/2) u + 1 = 0``, ``α = 1 − u²``, ``β = 2 (1 − u)²``.
+    """
+    lam = np.sqrt(np.asarray(q, float) / np.asarray(r_var, float))
+    b = 2.0 + 0.5 * lam
+    u = 2.0 / (b + np.sqrt(b * b - 4.0))  # the root in (0, 1], written without cancellation
+    return 1.0 - u * u, 2.0 * (1.0 - u) ** 2
+
+
+def noise_reduction_ratio(k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
+    """Steady-state variance of the filtered angle's noise response over the measurement-noise variance.
+
+    The α-β filter's position variance-reduction ratio (Benedict & Bordner 1962):
+    ``(2α² + 2β − 3αβ) / (α (4 − 2α − β))`` with α = k0, β = k1 (per-frame units).
+    """
+    a, b = np.asarray(k0, float), np.asarray(k1, float)
+    return (2 * a * a + 2 * b - 3 * a * b) / (a * (4 - 2 * a - b))
+
+
+def closed_loop_radius(k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
+    """Spectral radius of ``(I − K H) F``: how fast the filter forgets its state (per frame).
+
+    The RTS backward gain ``P Fᵀ P⁻⁻¹`` has the same eigenvalues in steady state.
+    """
+    k0, k1 = np.asarray(k0, float), np.asarray(k1, float)
+    tr, det = 2.0 - k0 - k1, 1.0 - k0
+    disc = tr * tr - 4.0 * det
+    real = 0.5 * (np.abs(tr) + np.sqrt(np.maximum(disc, 0.0)))
+    return np.where(disc < 0.0, np.sqrt(np.maximum(det, 0.0)), real)
+
+
+def warmup_frames(radius: float, start_error: float = 1.0, tol: float = 1e-12) -> int:
+    """Frames after which an error of ``start_error`` has shrunk below ``tol`` at contraction ``radius``."""
+    radius = float(radius)
+    if radius <= 0.0:
+        return 4
+    if radius >= 1.0:
+        return 1 << 30
+    return int(1.5 * math.log(tol / start_error) / math.log(radius)) + 16
+
+
+# --------------------------------------------------------------------------- quaternion components
+# Quaternions as tuples (w, x, y, z) of same-shaped arrays: every op is one contiguous numpy call.
+
+
+def qexp_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
+    """Exp of a rotation vector given as components → ``(w, x, y, z)``."""
+    ang = np.sqrt(x * x + y * y + z * z)
+    h = 0.5 * ang
+    k = np.sin(h)
+    k /= np.maximum(ang, _TINY)  # sin(h)/angle; 0/_TINY = 0 keeps the zero rotation exact
+    return np.cos(h), x * k, y * k, z * k
+
+
+def qmul_c(a: tuple, b: tuple) -> tuple:
+    """Hamilton product of component tuples."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def qconjmul_c(a: tuple, b: tuple) -> tuple:
+    """``a⁻¹ ⊗ b`` for unit component tuples."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw + ax * bx + ay * by + az * bz,
+            aw * bx - ax * bw - ay * bz + az * by,
+            aw * by + ax * bz - ay * bw - az * bx,
+            aw * bz - ax * by + ay * bx - az * bw)
+
+
+def qlog_c(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
+    """Log on the short path (angle ≤ π) → rotation-vector components; sign-invariant in ``q``."""
+    s = np.sqrt(x * x + y * y + z * z)
+    k = np.arctan2(s, np.abs(w))
+    k *= np.copysign(2.0, w)
+    k /= np.maximum(s, _TINY)
+    return x * k, y * k, z * k
+
+
+def qdist_c(a: tuple, b: tuple) -> np.ndarray:
+    """Largest component difference of ``a`` and ``±b`` (sign-aligned per element), reduced to the first axis."""
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    s = np.where(d < 0.0, -1.0, 1.0)
+    m = np.abs(a[0] - s * b[0])
+    for i in (1, 2, 3):
+        m = np.maximum(m, np.abs(a[i] - s * b[i]))
+    return m.reshape(m.shape[0], -1).max(axis=1)
+
+
+def vdist(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarray:
+    """Largest absolute difference of paired arrays, reduced to the first axis."""
+    m = None
+    for x, y in zip(a, b):
+        d = np.abs(x - y).reshape(x.shape[0], -1).max(axis=1)
+        m = d if m is None else np.maximum(m, d)
+    return m
+
+
+def to_components(q: np.ndarray) -> np.ndarray:
+    """``[F, K, 4]`` → contiguous ``[4, F, K]``."""
+    return np.ascontiguousarray(np.moveaxis(np.asarray(q, dtype=float), -1, 0))
+
+
+def from_components(c: np.ndarray) -> np.ndarray:
+    """``[4, F, K]`` → ``[F, K, 4]`` (a view)."""
+    return np.moveaxis(c, 0, -1)
+
+
+# --------------------------------------------------------------------------- blocked recursion
+
+
+@dataclass
+class BlockPlan:
+    """How :func:`run_blocked` cuts ``n`` steps: ``blocks`` blocks of ``length`` kept steps, ``warmup`` before each.
+
+    Block 0 runs steps ``[0, length + warmup)`` from the true initial state; block ``b ≥ 1`` runs
+    ``[b·length, (b+1)·length + warmup)`` and keeps the last ``length``. Outputs must be allocated
+    with ``n_pad`` rows (steps past ``n`` read clipped inputs and write into the padding).
+    """
+
+    n: int
+    blocks: int
+    length: int
+    warmup: int
+
+    @property
+    def n_pad(self) -> int:
+        return self.blocks * self.length + self.warmup
+
+    def kept(self, b: int) -> tuple[int, int]:
+        """Steps ``[start, stop)`` whose outputs block ``b`` owns."""
+        return (0 if b == 0 else b * self.length + self.warmup), (b + 1) * self.length + self.warmup
+
+
+#: Numpy-call overhead over per-block cost, in frames: sets the number of blocks (measured, 2 cores).
+_BLOCK_COST_RATIO = 40.0
+_MIN_BLOCKED_STEPS = 2048
+
+
+def plan_blocks(n: int, warmup: int, n_blocks: int | None = None) -> BlockPlan:
+    """A :class:`BlockPlan` for ``n`` steps that need ``warmup`` steps to forget a guessed state.
+
+    The number of blocks minimises (steps) × (cost per step) ≈ ``(n/B + W)(c0 + c1·B)``:
+    ``B ≈ sqrt(c0/c1 · n / W)``; one block (the plain sequential loop) for short or slowly
+    forgetting recursions.
+    """
+    n = int(n)
+    warmup = max(int(warmup), 1)
+    if n_blocks is None:
+        if n < _MIN_BLOCKED_STEPS or 4 * warmup > n:
+            n_blocks = 1
+        else:
+            n_blocks = int(round(math.sqrt(_BLOCK_COST_RATIO * n / warmup)))
+            n_blocks = max(1, min(n_blocks, n // (2 * warmup)))
+    n_blocks = max(1, int(n_blocks))
+    if n_blocks == 1:
+        return BlockPlan(n, 1, n, 0)
+    length = -(-(n - warmup) // n_blocks)
+    n_blocks = -(-(n - warmup) // length)
+    return BlockPlan(n, n_blocks, length, warmup)
+
+
+def _take(state: State, sel) -> State:
+    return tuple(a[sel] for a in state)
+
+
+def _put(state: State, sel, values: State) -> State:
+    out = []
+    for a, v in zip(state, values):
+        a = a.copy()
+        a[sel] = v
+        out.append(a)
+    return tuple(out)
+
+
+def run_blocked(
+    plan: BlockPlan,
+    step: Callable[[State, np.ndarray], State],
+    init: State,
+    guess: Callable[[np.ndarray], State] | None = None,
+    dist: Callable[[State, State], np.ndarray] | None = None,
+    tol: float = 1e-12,
+) -> dict:
+    """Run the recursion ``state = step(state, idx)`` over steps ``0 … n−1`` as planned.
+
+    ``step`` gets the state (arrays with the block axis first, ``[B, ...]``) and the step index
+    of every block ``idx [B]`` (may exceed ``n − 1`` in the padding: clip when reading inputs),
+    writes its outputs at ``idx`` and returns the next state. ``init`` is the state before step 0
+    (block axis of size 1); ``guess(idx)`` an approximate state before steps ``idx``;
+    ``dist(a, b) -> [B]`` the discrepancy of two states (sign-invariant for quaternions).
+
+    Returns ``{"start": state, "end": state, "passes": int, "reruns": int}``: every block's
+    state at the start of its kept steps and at the end (for sign alignment by the caller).
+    Blocks whose warm-up did not reach the previous block's end state within ``tol`` are run
+    again from that state until all agree, so the outputs are those of the sequential loop.
+    """
+    B, L, W = plan.blocks, plan.length, plan.warmup
+    if B == 1:
+        state = init
+        for j in range(plan.n):
+            state = step(state, np.array([j]))
+        return {"start": init, "end": state, "passes": 1, "reruns": 0}
+    if guess is None or dist is None:
+        raise ValueError("a blocked run needs guess() and dist()")
+    starts = np.arange(B) * L
+    g = guess(starts[1:])
+    state = tuple(np.concatenate((a, b), axis=0) for a, b in zip(init, g))
+    start = state
+    for j in range(L + W):
+        if j == W:
+            start = state
+        state = step(state, starts + j)
+    end = state
+    passes, reruns = 1, 0
+    while True:
+        d = dist(_take(start, slice(1, None)), _take(end, slice(None, -1)))
+        bad = np.nonzero(~(d <= tol))[0] + 1
+        if bad.size == 0:
+            break
+        passes += 1
+        reruns += int(bad.size)
+        s = _take(end, bad - 1)
+        start = _put(start, bad, s)
+        for j in range(W, L + W):
+            s = step(s, bad * L + j)
+        end = _put(end, bad, s)
+    return {"start": start, "end": end, "passes": passes, "reruns": reruns}
+
+
+def block_signs(plan: BlockPlan, start_q: tuple, end_q: tuple) -> np.ndarray | None:
+    """``[B, ...]`` sign per block that makes every block's quaternions continue the previous block's.
+
+    ``start_q``/``end_q`` are component tuples of the blocks' start and end states. None when no
+    block needs a flip.
+    """
+    if plan.blocks == 1:
+        return None
+    d = sum(start_q[i][1:] * end_q[i][:-1] for i in range(4))
+    s = np.cumprod(np.where(d < 0.0, -1.0, 1.0), axis=0)
+    if np.all(s > 0):
+        return None
+    return np.concatenate((np.ones_like(s[:1]), s), axis=0)
+
+
+def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.ndarray) -> None:
+    """Multiply, in place, each block's kept rows of ``arrays`` (``[n_pad, K, C]``) by its sign ``[K]``."""
+    if signs is None:
+        return
+    for b in range(1, plan.blocks):
+        if np.all(signs[b] > 0):
+            continue
+        a0, a1 = plan.kept(b)
+        for a in arrays:
+            a[a0:a1] *= signs[b][:, None]
+
+
+# --------------------------------------------------------------------------- covariances
+
+
+def _cov_step(p00, p01, p11, q00, q01, q11, r, g):
+    """One predict + update of the 2×2 covariance per axis (per-frame units).
+
+    ``g`` is 1.0 where the frame has a measurement, 0.0 where it is predict-only.
+    Returns ``(pp00, pp01, pp11, p00, p01, p11, k0, k1)``.
+    """
+    pp11 = p11 + q11
+    pp01 = p01 + p11 + q01
+    pp00 = p00 + 2.0 * p01 + p11 + q00
+    inv = 1.0 / (pp00 + r)
+    k0 = pp00 * inv * g
+    k1 = pp01 * inv * g
+    a = (r * inv) * g + (1.0 - g)  # 1 − k0, computed without cancellation
+    return pp00, pp01, pp11, a * pp00, a * pp01, pp11 - k1 * pp01, k0, k1
+
+
+def initial_covariance(shape: tuple[int, ...], dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The prior ``(p00, p01, p11)`` before the first frame, per-frame units."""
+    return (np.full(shape, P0_ANGLE_VAR), np.zeros(shape), np.full(shape, (P0_OMEGA_SD * dt) ** 2))
+
+
+def _covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, K: int, n: int):
+    """Predicted and filtered covariances and gains over ``n`` frames.
+
+    ``r`` is ``[K, 3]`` (constant) or ``[n, K, 3]``; ``g`` None (all valid) or ``[n, K]`` float.
+    Returns ``(pp, p, k0, k1)`` with pp/p tuples of three arrays ``[T, K, 3]``; ``T < n`` when the
+    recursion reached its fixed point (row ``T − 1`` then holds for every later frame).
+    """
+    q00, q01, q11 = qn
+    p00, p01, p11 = initial_covariance((K, 3), dt)
+    if r.ndim == 2 and g is None:
+        rows = []
+        for t in range(n):
+            out = _cov_step(p00, p01, p11, q00, q01, q11, r, 1.0)
+            rows.append(out)
+            if t > 0:
+                prev = rows[-2]
+                same = True
+                for a, b in zip(out[:6], prev[:6]):
+                    if np.any(np.abs(a - b) > 1e-15 * np.abs(b)):
+                        same = False
+                        break
+                if same:
+                    break
+            p00, p01, p11 = out[3:6]
+        cols = [np.stack([row[i] for row in rows]) for i in range(8)]
+        return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
+    # time-varying: the same recursion through run_blocked
+    rr = np.broadcast_to(r, (n, K, 3))
+    gg = np.ones((n, K, 1)) if g is None else np.asarray(g, float).reshape(n, K, 1)
+    k0s, k1s = steady_state_gains(rr.mean(axis=0), q11)
+    plan = plan_blocks(n, warmup_frames(float(closed_loop_radius(k0s, k1s).max())))
+    outs = [np.empty((plan.n_pad, K, 3)) for _ in range(8)]
+    last = n - 1
+
+    def step(state, idx):
+        ri = np.minimum(idx, last)
+        res = _cov_step(state[0], state[1], state[2], q00, q01, q11, rr[ri], gg[ri])
+        for o, v in zip(outs, res):
+            o[idx] = v
+        return res[3:6]
+
+    def guess(idx):
+        rl = rr[np.minimum(idx, last)]
+        return steady_state_covariance(rl, q11)
+
+    def dist(a, b):
+        scale01 = np.sqrt(np.abs(b[0] * b[2])) + _TINY
+        return vdist([(a[0] - b[0]) / (b[0] + _TINY), (a[1] - b[1]) / scale01, (a[2] - b[2]) / (b[2] + _TINY)],
+                     [np.zeros_like(b[0])] * 3)
+
+    run_blocked(plan, step, (p00[None], p01[None], p11[None]), guess, dist, tol=1e-12)
+    cols = [o[:n] for o in outs]
+    return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
+
+
+def steady_state_covariance(r_var: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steady-state filtered ``(p00, p01, p11)`` (per-frame units) for ``R = r_var`` and ``q = σa² q_scale Δt⁴``.
+
+    From the gains: ``p00 = k0 r``, ``p01 = k1 r``, ``p11 = k0 k1 r / (1 − k0) − q/2``.
+    """
+    r_var = np.asarray(r_var, float)
+    k0, k1 = steady_state_gains(r_var, q)
+    return k0 * r_var, k1 * r_var, k0 * k1 * r_var / (1.0 - k0) - 0.5 * np.asarray(q, float)
+
+
+# --------------------------------------------------------------------------- the filter
+
+
+@dataclass
+class KalmanResult:
+    """Output of :func:`kalman_filter`, with what :func:`rts_smooth` needs.
+
+    Attributes (``F`` frames, ``K`` segments):
+        quats: ``[F, K, 4]`` filtered orientations ``q̂_t`` (continuous signs; may be a non-contiguous view).
+        omega: ``[F, K, 3]`` filtered angular velocity ``ω̂_t``, rad/s, body frame.
+        quats_pred: ``[F, K, 4]`` predicted nominal ``q̂⁻_t = q̂_t−1 ⊗ Exp(ω̂_t−1 Δt)`` (before the update at t).
+        P_pred, P: predicted and filtered covariances ``(p00, p01, p11)``, each ``[T, K, 3]`` with
+            ``T ≤ F``: when R is constant and no frame is missing the recursion reaches its fixed
+            point after ``T`` frames and row ``T − 1`` holds for every later frame (see :meth:`cov_rows`).
+            Per-frame units: p00 rad², p01 rad²/frame, p11 (rad/frame)² (divide by Δt, Δt² for SI).
+        gains: ``(k0, k1)`` Kalman gains ``[T, K, 3]``, zero on frames without a measurement.
+        valid: ``[F, K]`` frames that had a measurement.
+        dt, q_scale: the settings used.
+    """
+
+    quats: np.ndarray
+    omega: np.ndarray
+    quats_pred: np.ndarray
+    P_pred: tuple
+    P: tuple
+    gains: tuple
+    valid: np.ndarray
+    dt: float
+    q_scale: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.quats.shape[0])
+
+    def cov_rows(self, frames: np.ndarray) -> np.ndarray:
+        """Row of the covariance arrays that holds for each frame index."""
+        return np.minimum(np.asarray(frames), self.P[0].shape[0] - 1)
+
+
+def _sanitize(z: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(z, ok [F, K])`` for measurements ``[F, K, 4]``: rows that are non-finite, (near) zero or
+    marked invalid become the identity (a copy is made only then). Rows are not normalised:
+    the filter sees a measurement only through ``Log(q̂⁻⁻¹ ⊗ z)``, which ignores its norm.
+    """
+    n2 = np.einsum("...i,...i->...", z, z)
+    ok = np.isfinite(n2) & (n2 > 1e-12)
+    if valid is not None:
+        ok &= valid
+    if not ok.all():
+        z = np.where(ok[..., None], z, np.array([1.0, 0.0, 0.0, 0.0]))
+    return z, ok
+
+
+def _gather_c(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Rows ``rows [B]`` of ``a [F, K, C]`` as contiguous components ``[C, B, K]``."""
+    return np.ascontiguousarray(np.moveaxis(a.take(rows, axis=0), -1, 0))
+
+
+def _kf_step(q: tuple, v: tuple, y: tuple, k0, k1) -> tuple[tuple, tuple, tuple]:
+    """One frame of the nominal-state recursion for component arrays ``[B, K]``.
+
+    ``k0``/``k1`` index by axis (``k0[0]`` for x …). Returns ``(q̂, v̂, q̂⁻)``.
+    """
+    qp = qmul_c(q, qexp_c(v[0], v[1], v[2]))  # predict
+    zx, zy, zz = qlog_c(*qconjmul_c(qp, y))  # innovation z = Log(q̂⁻⁻¹ ⊗ y)
+    qn = qmul_c(qp, qexp_c(k0[0] * zx, k0[1] * zy, k0[2] * zz))  # fold x_θ = k0 z
+    vn = (v[0] + k1[0] * zx, v[1] + k1[1] * zy, v[2] + k1[2] * zz)  # fold x_ω = k1 z
+    return qn, vn, qp
+
+
+def _state_dist(a: State, b: State) -> np.ndarray:
+    return np.maximum(qdist_c(a[:4], b[:4]), vdist(a[4:], b[4:]))
+
+
+def _prepare_r(params: FilterParams, K: int, F: int, r_var_t: np.ndarray | None) -> np.ndarray:
+    if r_var_t is None:
+        r = np.broadcast_to(params.r_var, (K, 3)).astype(float)
+    else:
+        r = np.broadcast_to(np.asarray(r_var_t, dtype=float), (F, K, 3))
+        if not np.all(np.isfinite(r)) or np.any(r <= 0):
+            raise ValueError("r_var_t must be finite and positive")
+    return r
+
+
+def kalman_filter(
+    z: np.ndarray,
+    params: FilterParams,
+    dt: float,
+    q_scale: float = 1.0,
+    r_var_t: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
+    n_blocks: int | None = None,
+) -> KalmanResult:
+    """Causal error-state Kalman filter over a take.
+
+    Args:
+        z: ``[F, K, 4]`` measured orientations (the network output), any signs.
+        params: noise parameters (``r_var``, ``sigma_a2`` broadcast to ``[K, 3]``).
+        dt: frame period, s.
+        q_scale: multiplies Q (larger follows the measurement more closely).
+        r_var_t: ``[F, K, 3]`` time-varying measurement variance (rad²) replacing ``params.r_var``.
+        valid: ``[F, K]`` (or ``[F]``) False where a measurement is missing: predict only.
+        n_blocks: force the number of parallel blocks (1 = the plain sequential loop; for tests).
+
+    Frames before a segment's first measurement keep the prior (identity).
+    """
+    z = np.asarray(z, dtype=float)
+    if z.ndim != 3 or z.shape[-1] != 4:
+        raise ValueError(f"z must be [frames, K, 4], got {z.shape}")
+    F, K = z.shape[:2]
+    if valid is not None:
+        valid = np.asarray(valid, bool)
+        valid = np.broadcast_to(valid[:, None] if valid.ndim == 1 else valid, (F, K))
+    zin, ok = _sanitize(z, valid)
+    r = _prepare_r(params, K, F, r_var_t)
+    qn = tuple(np.broadcast_to(a, (K, 3)) for a in process_noise(params, dt, q_scale))
+    all_ok = bool(ok.all())
+    g = None if all_ok else ok.astype(float)
+    P_pred, P, k0, k1 = _covariances(r, g, qn, dt, K, F)
+    T = k0.shape[0]
+    k0c, k1c = np.ascontiguousarray(np.moveaxis(k0, -1, 0)), np.ascontiguousarray(np.moveaxis(k1, -1, 0))
+    k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]
+
+    rr = r if r.ndim == 2 else r.mean(axis=0)
+    ks = steady_state_gains(rr, qn[2]) if (all_ok and r.ndim == 2) else (k0.mean(axis=0), k1.mean(axis=0))
+    plan = plan_blocks(F, warmup_frames(float(closed_loop_radius(*ks).max())), n_blocks)
+    outq = np.empty((plan.n_pad, K, 4))
+    outp = np.empty((plan.n_pad, K, 4))
+    outv = np.empty((plan.n_pad, K, 3))
+    last = F - 1
+
+    def step(s: State, idx: np.ndarray) -> State:
+        y = _gather_c(zin, np.minimum(idx, last))
+        if idx[0] >= T - 1:
+            g0, g1 = k0_ss, k1_ss
+        else:
+            gi = np.minimum(idx, T - 1)
+            g0, g1 = k0c[:, gi], k1c[:, gi]
+        qn_, vn, qp = _kf_step(s[:4], s[4:], y, g0, g1)
+        outq[idx] = np.stack(qn_, axis=-1)
+        outp[idx] = np.stack(qp, axis=-1)
+        outv[idx] = np.stack(vn, axis=-1)
+        return qn_ + vn
+
+    def guess(idx: np.ndarray) -> State:
+        y = _gather_c(zin, idx)
+        zero = np.zeros_like(y[0])
+        return (y[0], y[1], y[2], y[3], zero, zero, zero)
+
+    one, zero = np.ones((1, K)), np.zeros((1, K))
+    info = run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, _state_dist)
+    signs = block_signs(plan, info["start"][:4], info["end"][:4])
+    apply_block_signs(plan, signs, outq, outp)
+    outv /= dt
+    return KalmanResult(
+        quats=outq[:F], omega=outv[:F], quats_pred=outp[:F],
+        P_pred=P_pred, P=P, gains=(k0, k1), valid=ok, dt=float(dt), q_scale=float(q_scale),
+    )
+
+
+def _rts_gains(P: tuple, P_pred: tuple) -> tuple[np.ndarray, ...]:
+    """``C_t = P_t Fᵀ (P⁻_t+1)⁻¹`` per axis as ``(c00, c01, c10, c11)``, ``[T, K, 3]`` (rows as in P)."""
+    p00, p01, p11 = P
+    n00, n01, n11 = (np.concatenate((a[1:], a[-1:]), axis=0) for a in P_pred)
+    inv = 1.0 / (n00 * n11 - n01 * n01)
+    a, b = p00 + p01, p01 + p11  # first column of P Fᵀ (second column is p01, p11)
+    return ((a * n11 - p01 * n01) * inv, (p01 * n00 - a * n01) * inv,
+            (b * n11 - p11 * n01) * inv, (p11 * n00 - b * n01) * inv)
+
+
+def rts_smooth(
+    result: KalmanResult,
+    params: FilterParams | None = None,
+    dt: float | None = None,
+    q_scale: float | None = None,
+    n_blocks: int | None = None,
+) -> np.ndarray:
+    """Rauch–Tung–Striebel smoothed orientations ``[F, K, 4]`` from a :func:`kalman_filter` result.
+
+    Error-state form, backward from the last frame: the smoothed state at t+1 relative to the
+    prediction made from t, ``Δ = [Log(q̂⁻_t+1⁻¹ ⊗ q^s_t+1), ω^s_t+1 − ω̂_t]``, is carried back by
+    ``C_t = P_t Fᵀ (P⁻_t+1)⁻¹`` and folded into the filtered nominal: ``q^s_t = q̂_t ⊗ Exp((CΔ)_θ)``,
+    ``ω^s_t = ω̂_t + (CΔ)_ω``. ``params``, ``dt``, ``q_scale`` are optional: the covariances
+    stored in ``result`` are used; when given they must match the filter run.
+    """
+    if dt is not None and abs(dt - result.dt) > 1e-12 * result.dt:
+        raise ValueError(f"rts_smooth: dt {dt} differs from the filter's {result.dt}")
+    if q_scale is not None and abs(q_scale - result.q_scale) > 1e-12 * result.q_scale:
+        raise ValueError(f"rts_smooth: q_scale {q_scale} differs from the filter's {result.q_scale}")
+    F, K = result.quats.shape[:2]
+    qf, qp, om = result.quats, result.quats_pred, result.omega
+    dt_ = result.dt
+    out = np.empty((F, K, 4))
+    out[F - 1] = qf[F - 1]
+    if F == 1:
+        return out
+    C = [np.ascontiguousarray(np.moveaxis(c, -1, 0)) for c in _rts_gains(result.P, result.P_pred)]
+    T = C[0].shape[1]
+    C_ss = [c[:, T - 1][:, None, :] for c in C]
+    k0, k1 = result.gains
+    plan = plan_blocks(F - 1, warmup_frames(float(closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0)).max())), n_blocks)
+    outs = np.empty((plan.n_pad, K, 4))
+    top = F - 2
+
+    def step(s: State, idx: np.ndarray) -> State:
+        t = np.maximum(top - idx, 0)
+        if top - idx[-1] >= T - 1:
+            c00, c01, c10, c11 = C_ss
+        else:
+            ci = np.minimum(t, T - 1)
+            c00, c01, c10, c11 = (c[:, ci] for c in C)
+        a = _gather_c(qp, t + 1)
+        dth = qlog_c(*qconjmul_c((a[0], a[1], a[2], a[3]), s[:4]))
+        v = _gather_c(om, t)
+        v *= dt_
+        dv = (s[4] - v[0], s[5] - v[1], s[6] - v[2])
+        e = qexp_c(*(c00[i] * dth[i] + c01[i] * dv[i] for i in range(3)))
+        b = _gather_c(qf, t)
+        qs = qmul_c((b[0], b[1], b[2], b[3]), e)
+        outs[idx] = np.stack(qs, axis=-1)
+        return qs + tuple(v[i] + c10[i] * dth[i] + c11[i] * dv[i] for i in range(3))
+
+    def guess(idx: np.ndarray) -> State:
+        t = np.maximum(F - 1 - idx, 0)
+        a, v = _gather_c(qf, t), _gather_c(om, t)
+        v *= dt_
+        return (a[0], a[1], a[2], a[3], v[0], v[1], v[2])
+
+    init = tuple(qf[None, F - 1, :, i] for i in range(4)) + tuple(om[None, F - 1, :, i] * dt_ for i in range(3))
+    run_blocked(plan, step, init, guess, _state_dist)
+    out[: F - 1] = outs[F - 2 :: -1]
+    return out
+
+
+class KalmanStep:
+    """The same filter one sample at a time (live mode); state kept inside.
+
+    ``step(z [K, 4], r_var [K, 3] | None, ok)`` returns the filtered ``[K, 4]``; fed the frames of
+    a take it gives the numbers :func:`kalman_filter` gives (to ~1e-12).
+    """
+
+    def __init__(self, params: FilterParams, dt: float, q_scale: float = 1.0):
+        self.params = params
+        self.dt = float(dt)
+        self.q_scale = float(q_scale)
+        self.K = int(np.asarray(params.r_var).shape[0])
+        self.qn = tuple(np.broadcast_to(a, (self.K, 3)) for a in process_noise(params, dt, q_scale))
+        self.r = np.broadcast_to(params.r_var, (self.K, 3)).astype(float)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the prior (identity, zero velocity, uninformative covariance)."""
+        one, zero = np.ones((1, self.K)), np.zeros((1, self.K))
+        self.q = (one, zero, zero, zero)
+        self.v = (zero, zero, zero)
+        self.P = initial_covariance((self.K, 3), self.dt)
+        self.n = 0
+
+    @property
+    def quats(self) -> np.ndarray:
+        """Current filtered orientation ``[K, 4]``."""
+        return np.stack([c[0] for c in self.q], axis=-1)
+
+    @property
+    def omega(self) -> np.ndarray:
+        """Current angular velocity ``[K, 3]``, rad/s."""
+        return np.stack([c[0] for c in self.v], axis=-1) / self.dt
+
+    def step(self, z: np.ndarray, r_var: np.ndarray | None = None, ok: bool | np.ndarray = True) -> np.ndarray:
+        """Filter one sample ``z [K, 4]``; ``ok`` False (or per segment ``[K]``) = predict only."""
+        valid = None if (ok is True) else np.broadcast_to(np.asarray(ok, bool), (self.K,))[None]
+        zin, okc = _sanitize(np.asarray(z, dtype=float)[None], valid)
+        g = 1.0 if bool(okc.all()) else okc[0].astype(float)[:, None]
+        r = self.r if r_var is None else np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3))
+        out = _cov_step(*self.P, *self.qn, r, g)
+        self.P = out[3:6]
+        k0, k1 = np.moveaxis(out[6], -1, 0)[:, None, :], np.moveaxis(out[7], -1, 0)[:, None, :]
+        self.q, self.v, _ = _kf_step(self.q, self.v, tuple(_gather_c(zin, np.zeros(1, int))), k0, k1)
+        self.n += 1
+        return np.stack([c[0] for c in self.q], axis=-1)
