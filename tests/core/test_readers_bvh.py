@@ -195,10 +195,14 @@ def test_3dsmax_friendly(shared_data):
 
 
 def test_xsens_mvn_bvh(shared_data):
+    # The export wrote the MVN T-pose over frame 0: it is detected as a jump and dropped.
     t = read_take(shared_data / "mvn/test_mocap.bvh")
-    assert t.meta["convention"] == "xsens_mvn_bvh" and t.n_frames == 112 and not t.meta["dropped_first_frame"]
-    # Frame 0 is the Xsens T-pose: every segment within a few degrees of identity (the spine's own curve aside).
-    ang = np.degrees(rot.angle_between(t.segment_quats[0], rot.identity()))
-    assert ang.max() < 15
+    assert t.meta["convention"] == "xsens_mvn_bvh" and t.n_frames == 111 and t.meta["dropped_first_frame"]
+    f = B.parse_bvh(shared_data / "mvn/test_mocap.bvh")
+    m = B.bvh_motion(f)
+    table = dict(B.maps.CONVENTIONS["xsens_mvn_bvh"]["map"])
+    t0 = B.retarget(m, table, units_m=0.01, fps=60, name="x")
+    # ... and that frame 0 is the Xsens T-pose: every segment within 15° of identity (the spine's own curve).
+    assert np.degrees(rot.angle_between(t0.segment_quats[0], rot.identity())).max() < 15
     err = _source_error(t.source, t)
     assert max(err.values()) < 1e-3  # four spine joints: nothing interpolated

@@ -4,8 +4,9 @@ The skeleton convention is detected from the whole joint set (:mod:`.skeleton_ma
 user mapping is given. Frame 0 is **dropped** for the conventions that put a synthetic pose
 there: cgspeed MotionBuilder- and Daz-friendly conversions (a synthetic T-pose) and every
 CC_Base take (a prepended T-pose, not even consistent between takes). For cgspeed
-3dsMax-friendly files frame 0 is dropped only when it is a jump away from frame 1
-(``meta["dropped_first_frame"]`` says what happened).
+3dsMax-friendly files and Xsens MVN BVH exports (which write the T-pose over frame 0: the
+sample's frames 1… equal the MVNX's frames 1…) frame 0 is dropped only when it is a jump away
+from frame 1 (``meta["dropped_first_frame"]`` says what happened).
 
 Root (and any joint) translation: position channels give the joint's translation from its
 parent *in place of* its OFFSET, except when the OFFSET is non-zero and the channels stay

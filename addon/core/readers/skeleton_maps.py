@@ -110,7 +110,8 @@ CONVENTIONS: dict[str, dict] = {
             **_lr({"Shoulder": "{L}Collar", "UpperArm": "{L}Shoulder", "ForeArm": "{L}Elbow", "Hand": "{L}Wrist",
                    "UpperLeg": "{L}Hip", "LowerLeg": "{L}Knee", "Foot": "{L}Ankle", "Toe": "{L}Toe"}),
         },
-        "units_m": 0.01, "drop_first_frame": False,
+        # MVN's BVH export writes its T-pose over frame 0 (checked against the MVNX of the same take).
+        "units_m": 0.01, "drop_first_frame": "auto",
     },
     "cmu_asf": {
         "label": "CMU / HDM05 ASF skeleton",

@@ -1,0 +1,178 @@
+"""Xsens MVNX (version 3/4 XML) reader.
+
+Per normal frame: ``orientation`` (23 × w, x, y, z, segment → global) and ``position``
+(23 × x, y, z, segment origins, metres); the Xsens global frame is X forward, Y left, Z up,
+so the core frame (left +X, forward −Y) is a −90° turn about Z: ``q_core = R q R⁻¹``.
+MVN's segment frames are aligned with the global frame in its ``identity`` calibration pose,
+which is the MVN T-pose, so no further correction is needed; the ``tpose`` calibration frame
+maps to within a few degrees of identity (``meta["tpose_max_deg"]``). The three calibration
+frames (``identity``, ``tpose``, ``tpose-isb``) are skipped as motion.
+
+Offsets come from the segment ``points``: a child's origin is its joint point (``pos_b``) in
+the parent segment (the joints' ``connector1``). Root = the Pelvis position.
+
+Sensors: ``sensorOrientation`` is each sensor's own orientation (not aligned to its segment).
+When the set-up has all five :data:`body.SENSORS` (pelvis, both lower legs, both forearms),
+``sensor_quats`` holds them aligned to their segments (the constant sensor-to-segment rotation
+is the take's mean of ``q_sensor⁻¹ q_segment``). Otherwise (e.g. an upper-body set-up with 11
+sensors and no lower-leg sensors) ``sensor_quats`` is None, so :meth:`Take.sensors` gives virtual
+sensors from the reference, and the recorded ones stay in ``meta["mvnx_sensor_labels"]`` and
+``meta["mvnx_sensor_quats"]`` (``[F, S, 4]``, core frame, raw). Version 2 files are rejected.
+"""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from .. import body
+from .. import rotations as rot
+from ..take import Take, TakeError
+
+#: Xsens global (X forward, Y left, Z up) → core (X left, −Y forward, Z up): −90° about Z.
+XSENS_TO_CORE = rot.from_axis_angle(np.array([0.0, 0.0, 1.0]), -np.pi / 2)
+CALIBRATION_TYPES = ("identity", "tpose", "tpose-isb")
+
+
+def _local(tag: str) -> str:
+    return tag.rsplit("}", 1)[-1]
+
+
+def _find(el, name):
+    for c in el:
+        if _local(c.tag) == name:
+            return c
+    return None
+
+
+def _numbers(texts: list[str], per_frame: int, what: str, path, frames_idx: list[int]) -> np.ndarray:
+    """Parse a list of whitespace-separated number strings into ``[F, per_frame]``."""
+    try:
+        flat = np.array(" ".join(texts).split(), dtype=float)
+    except ValueError:
+        flat = None
+    if flat is None or flat.size != per_frame * len(texts):
+        for k, t in enumerate(texts):
+            vals = t.split()
+            if len(vals) != per_frame:
+                raise TakeError(f"<{what}> has {len(vals)} values (expected {per_frame})", path, frame=frames_idx[k])
+            try:
+                np.array(vals, dtype=float)
+            except ValueError:
+                raise TakeError(f"<{what}> holds something that is not a number", path, frame=frames_idx[k]) from None
+    arr = flat.reshape(len(texts), per_frame)
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise TakeError(f"<{what}> has NaN or infinite values", path, frame=frames_idx[int(np.argmax(bad))])
+    return arr
+
+
+def _to_core_q(q_xsens: np.ndarray) -> np.ndarray:
+    return rot.multiply(rot.multiply(XSENS_TO_CORE, q_xsens), rot.conjugate(XSENS_TO_CORE))
+
+
+def read_mvnx(path: str | Path) -> Take:
+    """Read an MVNX file → :class:`Take` (``segment_quats [F, 23, 4]``, ``root_pos_m [F, 3]``, ``offsets_m [23, 3]``)."""
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        line = exc.position[0] if hasattr(exc, "position") else None
+        raise TakeError(f"not valid XML ({exc}; the file may be truncated)", path, line=line) from None
+    except OSError as exc:
+        raise TakeError(f"cannot read the file ({exc})", path) from None
+    if _local(root.tag) != "mvnx":
+        raise TakeError("not an MVNX file (expected an <mvnx> root element)", path)
+    version = root.get("version", "")
+    if version.strip() not in ("3", "4"):
+        raise TakeError(f"MVNX version {version or '(none)'} is not supported (expected version 3 or 4; "
+                        "re-export from MVN Analyze as MVNX 4)", path)
+    subject = _find(root, "subject")
+    if subject is None:
+        raise TakeError("no <subject> element", path)
+    fps = float(subject.get("frameRate", "0") or 0)
+    if not fps > 0:
+        raise TakeError(f"subject frameRate must be positive, got {subject.get('frameRate')!r}", path)
+    seg_el = _find(subject, "segments")
+    labels = [s.get("label") for s in seg_el] if seg_el is not None else []
+    if labels != list(body.SEGMENTS):
+        raise TakeError(f"expected the 23 MVN segments in order, got {labels}", path)
+    points = {}
+    for s in seg_el:
+        pts = _find(s, "points")
+        for p in (pts if pts is not None else []):
+            pb = _find(p, "pos_b")
+            if pb is not None and pb.text:
+                points[(s.get("label"), p.get("label"))] = np.array(pb.text.split(), dtype=float)
+    offsets = np.zeros((body.N_SEGMENTS, 3))
+    joints_el = _find(subject, "joints")
+    for j in (joints_el if joints_el is not None else []):
+        c1, c2 = _find(j, "connector1"), _find(j, "connector2")
+        if c1 is None or c2 is None:
+            continue
+        pseg, ppt = c1.text.strip().split("/")
+        cseg, _cpt = c2.text.strip().split("/")
+        if cseg in body.INDEX and body.PARENTS[body.INDEX[cseg]] == body.INDEX.get(pseg, -2):
+            offsets[body.INDEX[cseg]] = rot.rotate(XSENS_TO_CORE, points[(pseg, ppt)])
+    sensors_el = _find(subject, "sensors")
+    sensor_labels = [s.get("label") for s in sensors_el] if sensors_el is not None else []
+
+    frames_el = _find(subject, "frames")
+    if frames_el is None:
+        raise TakeError("no <frames> element", path)
+    normal, calib = [], {}
+    for k, fr in enumerate(frames_el):
+        kind = fr.get("type", "normal")
+        if kind in CALIBRATION_TYPES:
+            calib[kind] = fr
+        elif kind == "normal":
+            normal.append(fr)
+    if not normal:
+        raise TakeError("the take has no frames (only calibration frames; expected type=\"normal\" frames)", path)
+    idx = list(range(len(normal)))
+
+    def texts(name: str) -> list[str] | None:
+        out = []
+        for k, fr in enumerate(normal):
+            el = _find(fr, name)
+            if el is None or el.text is None:
+                if name in ("orientation", "position"):
+                    raise TakeError(f"frame has no <{name}>", path, frame=k)
+                return None
+            out.append(el.text)
+        return out
+
+    ori = _numbers(texts("orientation"), 4 * body.N_SEGMENTS, "orientation", path, idx).reshape(-1, body.N_SEGMENTS, 4)
+    pos = _numbers(texts("position"), 3 * body.N_SEGMENTS, "position", path, idx).reshape(-1, body.N_SEGMENTS, 3)
+    from ..take import check_quats
+
+    q = _to_core_q(check_quats(ori, str(path), "segment orientation"))
+    q = rot.make_continuous(q, axis=0)
+    root_pos = rot.rotate(XSENS_TO_CORE, pos[:, 0])
+    meta = {"format": "mvnx", "convention": "xsens_mvnx", "convention_label": "Xsens MVNX",
+            "units": "m", "mvnx_version": version, "configuration": subject.get("configuration", ""),
+            "calibration_frames": sorted(calib), "mvnx_sensor_labels": sensor_labels,
+            "segment_positions_m": rot.rotate(XSENS_TO_CORE, pos)}
+    if "tpose" in calib:
+        el = _find(calib["tpose"], "orientation")
+        tq = _numbers([el.text or ""], 4 * body.N_SEGMENTS, "orientation (tpose calibration frame)", path, [0])
+        tq = tq.reshape(body.N_SEGMENTS, 4)
+        meta["tpose_max_deg"] = float(np.degrees(rot.angle_between(rot.normalize(tq), rot.identity())).max())
+    sensor_quats = valid = None
+    stexts = texts("sensorOrientation") if sensor_labels else None
+    if stexts is not None:
+        sq = _numbers(stexts, 4 * len(sensor_labels), "sensorOrientation", path, idx).reshape(-1, len(sensor_labels), 4)
+        sq = _to_core_q(check_quats(sq, str(path), "sensor orientation"))
+        meta["mvnx_sensor_quats"] = sq
+        if all(s in sensor_labels for s in body.SENSORS):
+            cols = [sensor_labels.index(s) for s in body.SENSORS]
+            raw = sq[:, cols]
+            seg = q[:, body.SENSOR_SEGMENTS]
+            align = rot.multiply(rot.conjugate(raw), seg)  # sensor → segment, per frame
+            align = rot.normalize(np.where(np.sum(align * align[:1], -1, keepdims=True) < 0, -align, align).mean(0))
+            sensor_quats = rot.multiply(raw, align)
+            valid = np.ones(sensor_quats.shape[:2], bool)
+    take = Take(name=path.stem, fps=fps, segment_quats=q, root_pos_m=root_pos, offsets_m=offsets,
+                sensor_quats=sensor_quats, sensor_valid=valid, source=str(path), meta=meta)
+    return take.validate()
