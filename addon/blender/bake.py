@@ -70,14 +70,18 @@ def to_basis(rest_quats: np.ndarray, quats: np.ndarray) -> np.ndarray:
 
     Pose-bone armature-space rotation must be ``G_i · R_i``; Blender composes
     ``G_p R_p · (R_p⁻¹ R_i) · B_i``, hence ``B_i = R_i⁻¹ · (G_p⁻¹ G_i) · R_i`` (root: ``G_p = I``).
+    Conjugating by ``R_i`` keeps ``w`` and rotates the vector part by ``R_iᵀ`` (one batched matmul).
     """
     quats = np.asarray(quats, dtype=float)
     parents = np.array(body.PARENTS)
-    g_parent = quats[:, np.maximum(parents, 0)].copy()
+    g_parent = quats[:, np.maximum(parents, 0)]
     g_parent[:, parents < 0] = rot.identity()
     local = rot.multiply(rot.conjugate(g_parent), quats)
-    r = np.asarray(rest_quats, dtype=float)[None]
-    return rot.multiply(rot.multiply(rot.conjugate(r), local), r)
+    r = rot.to_matrix(np.asarray(rest_quats, dtype=float))  # [23, 3, 3]
+    out = np.empty_like(local)
+    out[..., 0] = local[..., 0]
+    out[..., 1:] = (np.swapaxes(r, 1, 2)[None] @ local[..., 1:, None])[..., 0]
+    return out
 
 
 def root_location(rest_quats: np.ndarray, rest_heads: np.ndarray, root_pos_m: np.ndarray) -> np.ndarray:
@@ -123,13 +127,14 @@ def _action_for(obj: bpy.types.Object, new_action: bool, name: str | None) -> bp
 
 def write(
     obj: bpy.types.Object, frames: np.ndarray, channels: ChannelSet, *, new_action: bool = False,
-    action_name: str | None = None, remove_others: bool = False, progress: Progress = None,
+    action_name: str | None = None, remove_others: bool = False, handles: bool = False, progress: Progress = None,
 ) -> bpy.types.Action:
     """Write ``channels`` as F-curves with one key per frame at ``frames`` (linear interpolation).
 
     Reuses the assigned action (refilling existing curves in place) unless ``new_action``.
-    ``remove_others`` drops the slot's other F-curves. Touches the object's animation data
-    and that action only. Returns the action.
+    ``remove_others`` drops the slot's other F-curves. ``handles`` also writes flat Bézier
+    handles (linear keys ignore them; ~1.5× the cost). Touches the object's animation data and
+    that action only. Returns the action.
     """
     action = _action_for(obj, new_action, action_name)
     ch = compat.assign(obj, action)
@@ -137,14 +142,12 @@ def write(
     co = np.empty((n, 2), dtype=np.float32)
     co[:, 0] = frames
     interp = np.full(n, compat.INTERPOLATION_LINEAR, dtype=np.int32)
-    handles_left = np.empty((n, 2), dtype=np.float32)
-    handles_right = np.empty((n, 2), dtype=np.float32)
-    if n > 1:
-        step = np.float32(frames[1] - frames[0]) / 3.0
-    else:
-        step = np.float32(1.0 / 3.0)
-    handles_left[:, 0] = co[:, 0] - step
-    handles_right[:, 0] = co[:, 0] + step
+    if handles:
+        third = np.float32((frames[1] - frames[0]) / 3.0 if n > 1 else 1.0 / 3.0)
+        h_left, h_right = co.copy(), co.copy()
+        h_left[:, 0] -= third
+        h_right[:, 0] += third
+    values = channels.values.astype(np.float32, copy=False)
     wanted = set()
     total = len(channels.paths)
     for c, (path, index, group) in enumerate(channels.paths):
@@ -154,13 +157,13 @@ def write(
         if len(kp) != n:
             kp.clear()
             kp.add(n)
-        co[:, 1] = channels.values[c]
-        handles_left[:, 1] = co[:, 1]
-        handles_right[:, 1] = co[:, 1]
+        co[:, 1] = values[c]
         kp.foreach_set("co", co.ravel())
-        kp.foreach_set("handle_left", handles_left.ravel())
-        kp.foreach_set("handle_right", handles_right.ravel())
         kp.foreach_set("interpolation", interp)
+        if handles:
+            h_left[:, 1] = h_right[:, 1] = co[:, 1]
+            kp.foreach_set("handle_left", h_left.ravel())
+            kp.foreach_set("handle_right", h_right.ravel())
         if progress is not None and (c % 16 == 15 or c == total - 1):
             progress((c + 1) / total)
     if remove_others:

@@ -62,7 +62,10 @@ def test_rest_pose_matches_core_tpose(scene):
 
 
 def test_standing_root_same_rule_as_pipeline():
-    pipeline = pytest.importorskip("addon.core.pipeline")
+    try:
+        from addon.core import pipeline
+    except ImportError as exc:
+        pytest.skip(f"core pipeline not importable yet: {exc}")
     off = body.default_offsets(1.64)
     assert np.allclose(armature.standing_root(off), pipeline.standing_root(off))
 
