@@ -46,8 +46,6 @@ class Options:
     bone_names: dict[str, str] | None = None
     bvh_units: str | float = "cm"
     plots: bool = False
-    mapping: str | None = None
-    units: str | None = None
 
 
 @dataclass
@@ -278,7 +276,8 @@ def progress_line(r: Result, done: int, total: int) -> str:
     """``[3/10] walk: 600 frames, 2.1 s, knee error 9.4 cm`` (or the reason it failed)."""
     head = f"[{done}/{total}] {r.name}"
     if not r.ok:
-        return f"{head}: FAILED ({r.source}): {r.error}"
+        where = "" if r.error and r.source in r.error else f" ({r.source})"
+        return f"{head}: FAILED{where}: {r.error}"
     err = NO_REFERENCE if r.knee_error_m is None else f"knee error {r.knee_error_m * 100:.1f} cm"
     return f"{head}: {r.frames} frames, {r.seconds:.1f} s, {err}"
 

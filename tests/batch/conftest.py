@@ -61,15 +61,17 @@ def synthetic_walk():
 @pytest.fixture(scope="session")
 def takes_dir(tmp_path_factory, synthetic_walk, shared_data) -> Path:
     """A folder of takes: a four-sensor CSV with its BVH reference beside it (``walk_reference.bvh``),
-    a synthetic full-body BVH in a subfolder, one real take, and one corrupted (truncated) BVH."""
+    a synthetic full-body BVH in a subfolder, one real take, and one corrupted (truncated) BVH.
+    The synthetic BVHs use the Xsens MVN BVH joint names, a convention the reader knows."""
     from addon.core.readers import write_sensor_csv
     from addon.core.writers import write_take_bvh
+    from addon.core.writers.bvh import XSENS_BVH_NAMES
 
     d = tmp_path_factory.mktemp("takes")
     write_sensor_csv(d / "walk.csv", synthetic_walk, seed=1)
-    write_take_bvh(d / "walk_reference.bvh", synthetic_walk)
+    write_take_bvh(d / "walk_reference.bvh", synthetic_walk, names=XSENS_BVH_NAMES)
     (d / "sub").mkdir()
-    write_take_bvh(d / "sub" / "stroll.bvh", synthetic_walk.slice(0, 45))
+    write_take_bvh(d / "sub" / "stroll.bvh", synthetic_walk.slice(0, 45), names=XSENS_BVH_NAMES)
     real = shared_data / REAL_TAKE
     (d / "real.bvh").write_bytes(real.read_bytes())
     lines = real.read_text().splitlines()

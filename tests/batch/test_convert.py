@@ -43,6 +43,7 @@ def misaligned_segments(offsets: np.ndarray, tol_deg: float = 0.5) -> set[str]:
 
 
 def read_back(path: Path, tmp: Path, names=None):
+    """Read an exported BVH through the reader's user-mapping-file path (MVN names: no convention yet)."""
     from addon.core.readers import read_take
 
     mapping = tmp / "mapping.json"

@@ -36,6 +36,17 @@ from . import atomic_path
 #: Core → BVH axes: rotation of −90° about X, ``(x, y, z)_core → (x, z, −y)_bvh``.
 CORE_TO_BVH = rot.from_axis_angle(np.array([1.0, 0.0, 0.0]), -np.pi / 2)
 DEFAULT_ORDER = "ZYX"
+
+
+def _xsens_names() -> dict[str, str]:
+    from ..readers.skeleton_maps import CONVENTIONS
+
+    return dict(CONVENTIONS["xsens_mvn_bvh"]["map"])
+
+
+#: Joint names of an Xsens MVN BVH export (Hips, Chest…Chest4, LeftCollar, LeftShoulder, …), one per segment:
+#: a file written with these is recognised by the reader as that convention.
+XSENS_BVH_NAMES: dict[str, str] = _xsens_names()
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
