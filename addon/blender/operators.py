@@ -35,7 +35,7 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
     filename_ext = ".csv"
     filter_glob: StringProperty(default=FILTER_GLOB, options={"HIDDEN"})
 
-    smoothing_mode: EnumProperty(name="Smoothing", items=_default_model_items,
+    smoothing_mode: EnumProperty(name="Smoothing", items=_default_model_items, default=modes.default_number("rts"),
                                  description="Filter applied to the network output")
     use_tuned_strength: BoolProperty(name="Tuned strength", default=True,
                                      description="Use the strength the model was tuned with for this mode")

@@ -60,6 +60,7 @@ class SparsePoseObjectSettings(bpy.types.PropertyGroup):
     scene_fps: FloatProperty(name="Baked at", default=60.0, description="Frame rate the curves were baked at")
     has_confidence: BoolProperty(name="Model has confidence", default=False)
     smoothing_mode: EnumProperty(name="Smoothing", items=_smoothing_items, update=_on_smoothing_changed,
+                                 default=modes.default_number("rts"),
                                  description="Filter applied to the network output")
     smoothing_strength: FloatProperty(
         name="Strength", min=0.0, max=1.0, default=0.5, subtype="FACTOR", update=_on_smoothing_changed,
