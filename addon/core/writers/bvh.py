@@ -136,8 +136,13 @@ def readback_mapping(names: Mapping[str, str] | None = None) -> dict[str, str]:
     return check_names(names)
 
 
+def _tidy(a: np.ndarray) -> np.ndarray:
+    """Rounded to the 6 decimals written, without negative zeros."""
+    return np.round(np.asarray(a, dtype=float), 6) + 0.0
+
+
 def _fmt(x: np.ndarray) -> str:
-    return " ".join(f"{v:.6f}" for v in np.asarray(x, dtype=float)) if np.ndim(x) else f"{float(x):.6f}"
+    return " ".join(f"{v:.6f}" for v in _tidy(np.atleast_1d(x)))
 
 
 def bvh_text(quats: np.ndarray, root_pos_m: np.ndarray | None, offsets_m: np.ndarray, fps: float, *,
@@ -192,7 +197,7 @@ def bvh_text(quats: np.ndarray, root_pos_m: np.ndarray | None, offsets_m: np.nda
     motion = np.concatenate((_core_to_bvh_vec(root) * scale, euler[:, file_order].reshape(n, -1)), axis=1)
     lines += ["MOTION", f"Frames: {n}", f"Frame Time: {1.0 / fps:.12f}"]
     buf = io.StringIO()
-    np.savetxt(buf, motion, fmt="%.6f")
+    np.savetxt(buf, _tidy(motion), fmt="%.6f")
     return "\n".join(lines) + "\n" + buf.getvalue()
 
 
