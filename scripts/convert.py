@@ -73,14 +73,6 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
         parser.error(f"--strength must be between 0 and 1, got {args.strength:g}")
     if args.fps is not None and not args.fps > 0:
         parser.error(f"--fps must be positive, got {args.fps:g}")
-    model = Path(args.model) if args.model else None
-    if model is not None and not model.is_file():
-        parser.error(f"--model {model}: file not found (expected an .onnx file with its .json beside it)")
-    if model is None:
-        from addon.core.network import DEFAULT_MODEL
-
-        if not DEFAULT_MODEL.is_file():
-            parser.error(f"no model: {DEFAULT_MODEL} not found (train one with scripts/train.py or pass --model)")
     names, bvh_units = None, "cm"
     if args.bone_names:
         from addon.core.writers.bvh import bone_names
@@ -93,16 +85,26 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out}: exists and is not a folder")
+    try:
+        jobs = batch.plan_jobs(args.inputs, batch.Options(out_dir=str(out)), args.reference)
+    except (FileNotFoundError, ValueError) as exc:
+        parser.error(str(exc))
+    model = Path(args.model) if args.model else None
+    if model is not None and not model.is_file():
+        parser.error(f"--model {model}: file not found (expected an .onnx file with its .json beside it)")
+    if model is not None and not model.with_suffix(".json").is_file():
+        parser.error(f"--model {model}: its metadata {model.with_suffix('.json').name} is not beside it")
+    if model is None:
+        from addon.core.network import DEFAULT_MODEL
+
+        if not DEFAULT_MODEL.is_file():
+            parser.error(f"no model: {DEFAULT_MODEL} not found (train one with scripts/train.py or pass --model)")
     options = batch.Options(
         out_dir=str(out), model=str(model.resolve()) if model else None, mode=args.smoothing,
         strength=args.strength, fps=args.fps, bvh="bvh" in args.format or bool(args.bone_names), bone_names=names,
         bvh_units=bvh_units, plots=args.plots,
     )
-    try:
-        jobs = batch.plan_jobs(args.inputs, options, args.reference)
-    except (FileNotFoundError, ValueError) as exc:
-        parser.error(str(exc))
-    return args, options, jobs
+    return args, options, [replace(j, options=options) for j in jobs]
 
 
 def _worker_once(job_file: str, result_file: str) -> int:

@@ -331,3 +331,24 @@ def test_bad_arguments_exit_2_with_usage(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.startswith("usage: convert.py") and "nothing_here.csv" in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_sample_regenerates_byte_identically():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_sample", ROOT / "scripts" / "make_sample.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--check"]) == 0
+
+
+def test_blender_executable_pool_worker(tmp_path, takes_dir, model_path):
+    """The worker the pool uses inside the Blender executable (a child process per take), run with this Python."""
+    opts = batch.Options(out_dir=str(tmp_path), model=str(model_path))
+    job = batch.plan_jobs([takes_dir / "sub" / "stroll.bvh"], opts)[0]
+    r = batch.subprocess_worker([sys.executable, str(CONVERT)], job)
+    assert r.ok, r.error
+    assert r.frames == 45 and (tmp_path / "stroll.blend").is_file()
+    bad = batch.subprocess_worker([sys.executable, str(CONVERT)], batch.Job("broken", str(takes_dir / "broken.bvh"),
+                                                                            None, opts))
+    assert not bad.ok and "broken.bvh" in bad.error
