@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -159,10 +160,9 @@ def parse_bvh(path: str | Path) -> BvhFile:
     first = i + 2
     n_ch = sum(len(j.channels) for j in joints)
     body_lines = [ln for ln in lines[first:] if ln.strip()]
-    try:
-        flat = np.array(" ".join(body_lines).split(), dtype=float)
-    except ValueError:
-        flat = None
+    with warnings.catch_warnings():  # a bad token ends the C parser early: the size check below catches it
+        warnings.simplefilter("ignore")
+        flat = np.fromstring(" ".join(body_lines), dtype=float, sep=" ")
     if flat is None or flat.size != n_frames * n_ch or not np.isfinite(flat).all():
         _locate_bad_row(lines, first, n_frames, n_ch, path)
     data = flat.reshape(n_frames, n_ch)
@@ -201,18 +201,36 @@ def _is_float(t: str) -> bool:
         return False
 
 
-def bvh_motion(bvh: BvhFile) -> SourceMotion:
-    """Global joint rotations and positions of every frame (vectorised over frames, a loop over joints)."""
+def bvh_motion(bvh: BvhFile, needed: set[str] | None = None) -> SourceMotion:
+    """Global joint rotations and positions of every frame (vectorised over frames, a loop over joints).
+
+    ``needed``: joint names whose motion is wanted (their ancestors are added); the others keep
+    their zero pose (identity, rest position) to save time on big rigs (CC_Base: 99 joints).
+    """
     joints = bvh.joints
     n_frames = bvh.data.shape[0]
     n = len(joints)
     g_rot = np.empty((n_frames, n, 4))
     g_pos = np.empty((n_frames, n, 3))
     rest = np.zeros((n, 3))
+    active = np.ones(n, bool)
+    if needed is not None:
+        active[:] = False
+        for j, jt in enumerate(joints):
+            if jt.name in needed:
+                k = j
+                while k >= 0 and not active[k]:
+                    active[k] = True
+                    k = joints[k].parent
     col = 0
     for j, jt in enumerate(joints):
         block = bvh.data[:, col:col + len(jt.channels)]
         col += len(jt.channels)
+        if not active[j]:
+            rest[j] = (rest[jt.parent] if jt.parent >= 0 else 0.0) + jt.offset
+            g_rot[:, j] = rot.identity()
+            g_pos[:, j] = rest[j]
+            continue
         rot_idx = [k for k, c in enumerate(jt.channels) if c.endswith("rotation")]
         pos_idx = {c[0]: k for k, c in enumerate(jt.channels) if c.endswith("position")}
         if rot_idx:
@@ -262,8 +280,8 @@ def read_bvh(path: str | Path, *, mapping=None, units=None) -> Take:
     """
     path = Path(path)
     bvh = parse_bvh(path)
-    motion = bvh_motion(bvh)
-    conv_key, table = resolve_mapping(motion.names, mapping, path)
+    conv_key, table = resolve_mapping([j.name for j in bvh.joints], mapping, path)
+    motion = bvh_motion(bvh, maps.joints_of({k: v for k, v in table.items() if not k.startswith("__")}))
     conv = maps.CONVENTIONS.get(conv_key, {})
     drop = conv.get("drop_first_frame", False)
     rj = [motion.index(r if isinstance(r, str) else r[0]) for k, r in table.items() if not k.startswith("__")]
