@@ -150,11 +150,14 @@ def _unique_names(paths: list[Path]) -> list[str]:
 def plan_jobs(inputs: Iterable[str | Path], options: Options, reference: str | Path | None = None) -> list[Job]:
     """Jobs for every take under ``inputs`` (files, folders recursively), CSV takes paired with references.
 
+    Files inside ``options.out_dir`` are skipped (an output folder inside an input folder is not re-read).
+
     Raises ``FileNotFoundError`` for a missing input and ``ValueError`` when ``reference`` is given
     but the inputs do not hold exactly one CSV take, or when no take is found.
     """
     inputs = [Path(p) for p in inputs]
-    files = collect_files(inputs)
+    out_dir = Path(options.out_dir).resolve()
+    files = [f for f in collect_files(inputs) if out_dir not in f.resolve().parents]  # never our own outputs
     csvs = [f for f in files if f.suffix.lower() == ".csv"]
     refs: dict[Path, Path | None] = {}
     if reference is not None:

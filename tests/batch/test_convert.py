@@ -93,6 +93,9 @@ def test_pairing_naming_and_reference_rules(tmp_path):
         batch.plan_jobs([tmp_path], opts, reference=tmp_path / "a" / "jump.bvh")
     one = batch.plan_jobs([tmp_path / "b" / "solo.csv"], opts, reference=tmp_path / "a" / "jump.bvh")
     assert Path(one[0].reference).name == "jump.bvh"
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "walk.bvh").write_text("")  # an earlier run's output is not an input
+    assert len(batch.plan_jobs([tmp_path], opts)) == len(jobs)
     with pytest.raises(FileNotFoundError, match="nope"):
         batch.plan_jobs([tmp_path / "nope"], opts)
 
