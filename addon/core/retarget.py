@@ -181,8 +181,8 @@ def _segment_origins(
         pj = rj.get(parent)
         if child is not None and child in oj:
             org[s] = org[parent] + 0.5 * (p0[oj[child]] - org[parent])
-        elif pj is not None and pj in motion.end_sites:
-            org[s] = rot.rotate(m0_inv, motion.end_sites[pj])
+        elif pj is not None and (tip := _leaf_tip(motion, pj)) is not None:
+            org[s] = rot.rotate(m0_inv, tip)  # the parent joint's End Site or most central child
     return org
 
 

@@ -100,6 +100,11 @@ def test_daz_names_detected(tmp_path):
     t = read_take(write(tmp_path, "daz.bvh", J, data))
     assert t.meta["convention"] == "cgspeed_daz" and t.n_frames == 2
     np.testing.assert_allclose(rot.angle_between(t.segment_quats, rot.identity()), 0, atol=1e-5)
+    # Daz has no mapped toe: the Toe segment moves with the foot, its origin at the foot's child joint.
+    np.testing.assert_allclose(t.offsets_m[I["LeftToe"]], np.array([0, -0.106, -0.039]) / np.hypot(0.106, 0.039)
+                               * 2.3 * 0.0254 / 0.45, atol=1e-5)
+    # Two spine joints (abdomen, chest) for four segments: L3 and T12 are interpolated.
+    assert "abdomen2" not in str(B.maps.CONVENTIONS["cgspeed_daz"]["map"])
 
 
 # ---------------------------------------------------------------- real files
