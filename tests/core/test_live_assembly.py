@@ -235,3 +235,38 @@ def test_network_adapter_wiring(monkeypatch):
     np.testing.assert_allclose(out, np.tile(pelvis, (23, 1)))  # pelvis ⊗ identity relative pose
     with pytest.raises(ValueError):
         E.NetworkEstimator(m, "rts")
+
+
+# ----------------------------------------------------------------------------- clocks
+
+def _shifts(dev_offset: float, delays: np.ndarray, rate: float = 100.0, drift_ppm: float = 0.0, n: int = 400):
+    from addon.core.live.clock import PortClocks
+
+    c = PortClocks(2, 1.0 / rate)
+    out = []
+    for k in range(n):
+        t_true = k / rate
+        c.shift(0, 10.0 + t_true, 1000.0 + t_true + 0.0005)
+        t1 = 10.0 + dev_offset + t_true * (1 + drift_ppm * 1e-6)
+        out.append(c.shift(1, t1, 1000.0 + t_true + delays[k]))
+    return np.array(out), c
+
+
+def test_shared_clock_stays_exact_despite_startup_jitter():
+    delays = np.full(400, 0.0005)
+    delays[:20] = np.linspace(0.009, 0.001, 20)  # a busy start: the first samples read late
+    shifts, c = _shifts(0.0, delays)
+    assert np.all(shifts == 0.0) and c.steps == 0
+
+
+def test_unsynchronised_clocks_started_together_converge_to_whole_periods():
+    rng = np.random.default_rng(0)
+    shifts, c = _shifts(0.2371, 0.0005 + rng.exponential(0.002, 400))
+    assert shifts[-1] == pytest.approx(-0.24) and c.steps == 1  # 237.1 ms ahead → −24 whole periods of 10 ms
+
+
+def test_clock_drift_steps_a_period():
+    shifts, c = _shifts(5.0, np.full(3000, 0.0005), drift_ppm=100.0, n=3000)  # 30 s, 3 ms of drift
+    assert shifts[0] == pytest.approx(-5.0) and c.steps == 0
+    shifts, c = _shifts(5.0, np.full(12000, 0.0005), drift_ppm=1000.0, n=12000)  # 120 s, 120 ms
+    assert c.steps >= 10 and abs((shifts[-1] + 5.0 + 0.12)) < 0.011

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .clock import PortClocks
 from .types import Packet
 
 N_SENSORS = 5
@@ -58,9 +59,9 @@ class FrameAssembler:
     """Groups one-sensor samples (one MTi per port) into frames by device time.
 
     Each sensor's device clock is mapped onto the first sensor's timeline by a whole number of
-    sample periods, estimated from host arrival times at the sensor's first sample (0 for
-    synchronised devices, so their SampleTimeFine values match exactly). Samples within half a
-    period of an open frame join it. A frame is emitted, in time order, once every connected
+    sample periods (:class:`.clock.PortClocks`: 0 for devices on one time base, so their
+    SampleTimeFine values are compared directly). Samples within half a period of an open frame
+    join it. A frame is emitted, in time order, once every connected
     sensor (``expected`` at the start, until its port reports down) has contributed or has moved past it, or ``timeout_s`` after its first sample
     (missing sensors invalid). Late samples (older than the last emitted frame) are counted in
     :attr:`late` and dropped.
@@ -75,9 +76,8 @@ class FrameAssembler:
         self.connected[list(range(n_sensors)) if expected is None else expected] = True
         self.late = 0
         self.incomplete = 0  # frames emitted by the timeout while a connected sensor was missing
-        self._offset: list[float | None] = [None] * n_sensors
+        self.clocks = PortClocks(n_sensors, self.period)
         self._latest = np.full(n_sensors, -np.inf)
-        self._ref: float | None = None  # device − host of the first sensor seen
         self._open: list[_Open] = []
         self._last_emitted = -np.inf
 
@@ -85,19 +85,14 @@ class FrameAssembler:
         """Mark a sensor's port up or down; a returning sensor gets its clock offset again."""
         self.connected[sensor] = connected
         if not connected:
-            self._offset[sensor] = None
+            self.clocks.reset(sensor)
             self._latest[sensor] = -np.inf
 
     def add(self, sensor: int, device_time_s: float | None, quat: np.ndarray, host_time: float) -> None:
         """One sample of ``sensor`` at ``device_time_s`` (host time when the device sends none)."""
         t_dev = host_time if device_time_s is None else device_time_s
-        if self._offset[sensor] is None:
-            d = t_dev - host_time
-            if self._ref is None:
-                self._ref = d
-            self._offset[sensor] = round((d - self._ref) / self.period) * self.period
-            self.connected[sensor] = True
-        t = t_dev - self._offset[sensor]
+        self.connected[sensor] = True
+        t = t_dev + self.clocks.shift(sensor, t_dev, host_time)
         half = 0.5 * self.period
         self._latest[sensor] = max(self._latest[sensor], t)
         if t <= self._last_emitted + half:
