@@ -253,3 +253,21 @@ def test_four_ports_without_pelvis_is_pelvis_relative(tmp_path):
     take, status = run(sim, LiveSession(ports_for(sim), estimator=SensorOnlyEstimator()))
     assert take.sensors_pelvis_relative and take.sensor_valid.all() and take.n_frames == 50
     np.testing.assert_allclose(take.sensor_quats[:, 0], rot.identity((50,)))
+
+
+def test_journal_is_flushed_within_a_second_with_whole_rows(tmp_path):
+    from addon.core.live.recording import Journal
+
+    j = Journal(tmp_path / "j.csv", flush_s=0.2)
+    q = rot.identity((5,))
+    v = np.ones(5, bool)
+    j.write(0.0, q, v)
+    assert (tmp_path / "j.csv").read_text().count("\n") == 1  # header only: the row waits for the flush
+    time.sleep(0.25)
+    j.write(0.01, q, v)  # due: both rows go out in one write
+    text = (tmp_path / "j.csv").read_text()
+    assert text.count("\n") == 3 and text.endswith("\n")
+    with pytest.raises(FileExistsError):
+        Journal(tmp_path / "j.csv")
+    j.close()
+    assert read_journal(tmp_path / "j.csv").n_frames == 2

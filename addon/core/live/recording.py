@@ -2,9 +2,10 @@
 
 The journal is the project's sensor CSV (``time,Pelvis.w,Pelvis.x,…,RightForeArm.z``): ``time`` is
 device time in seconds from the first recorded frame, the quaternions are the calibrated global
-segment orientations (core frame), a missing sample leaves its four cells empty. It is opened in
-append mode, written a row per frame and flushed (and fsync'ed) at least once a second, so a crash
-loses at most a second. The calibration goes beside it as ``<stem>.calibration.json``.
+segment orientations (core frame), a missing sample leaves its four cells empty (docs/recording_csv.md;
+``readers.read_take`` reads it). It is append-only: whole rows are written at least once a second
+and fsync'ed, so a crash loses at most a second and the file always ends with a complete row.
+The calibration goes beside it as ``<stem>.calibration.json`` (the CSV has no comment lines).
 """
 from __future__ import annotations
 
@@ -47,22 +48,24 @@ def format_row(t: float, quats: np.ndarray, valid: np.ndarray) -> str:
 
 
 class Journal:
-    """Append-only CSV writer, flushed at least every ``flush_s`` seconds."""
+    """Append-only CSV writer: rows are collected and written, whole lines in one write, at least
+    every ``flush_s`` seconds (then fsync'ed), so the file on disk always ends with a complete row."""
 
     def __init__(self, path: str | Path, flush_s: float = 1.0, fsync: bool = True):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists() and self.path.stat().st_size > 0:
             raise FileExistsError(f"{self.path} already holds a take (choose a new name, e.g. with next_take_path)")
-        self._f = open(self.path, "a", encoding="utf-8", newline="\n")
-        self._f.write(HEADER + "\n")
+        self._f = open(self.path, "ab", buffering=0)
+        self._pending: list[str] = [HEADER + "\n"]
         self.flush_s = float(flush_s)
         self.fsync = fsync
         self._last_flush = time.monotonic()
         self.rows = 0
+        self.flush()
 
     def write(self, t: float, quats: np.ndarray, valid: np.ndarray) -> None:
-        self._f.write(format_row(t, quats, valid) + "\n")
+        self._pending.append(format_row(t, quats, valid) + "\n")
         self.rows += 1
         self.maybe_flush()
 
@@ -73,9 +76,13 @@ class Journal:
             self._last_flush = now
 
     def flush(self) -> None:
-        if self._f.closed:
+        if self._f.closed or not self._pending:
             return
-        self._f.flush()
+        data = "".join(self._pending).encode("utf-8")
+        self._pending.clear()
+        view = memoryview(data)
+        while view:
+            view = view[self._f.write(view):]
         if self.fsync:
             try:
                 os.fsync(self._f.fileno())
