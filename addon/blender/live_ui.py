@@ -1,0 +1,535 @@
+"""Live mode in Blender: serial ports, Connect / Disconnect, Calibrate, Record / Stop, and the newest pose.
+
+Everything threaded is in ``core.live`` (:class:`~..core.live.session.LiveSession`); this module only
+runs on Blender's main thread. A persistent ``bpy.app.timers`` callback (:func:`tick`) calls
+``session.drain()`` and writes the newest pose to the live armature's pose bones in one
+``foreach_set``. Stop turns the recording into a Take (resampled to the scene's frame rate from
+device time), runs the pipeline (RTS by default) and bakes it as a new armature through
+``importer.build`` → ``importer.bake_estimate`` → ``bake``, the one bake path.
+
+``register()`` / ``unregister()`` add / remove :data:`CLASSES`, ``Scene.sparsepose_live`` and the timer.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+from ..core import body
+from . import armature, bake, preferences
+
+LIVE_NAME = "SparsePose_Live"
+TIMER_S = 1.0 / 60.0
+SEGMENT_ITEMS = [(s, s, f"This port's MTi is on the {s}") for s in body.SENSORS] + [
+    ("NONE", "(unused)", "Do not open this port")]
+PROTOCOL_ITEMS = (
+    ("xbus", "Xsens Xbus", "One Xsens MTi per port (MTData2 with Quaternion); give each port its segment"),
+    ("line", "SparsePose line", "One port carrying every sensor (docs/line_protocol.md: ESP32 + BNO08x)"),
+)
+LIVE_SMOOTHING_ITEMS = (
+    ("kalman", "Kalman", "Causal Kalman filter on the network output"),
+    ("ema", "EMA", "Exponential moving average (slerp)"),
+    ("one_euro", "One Euro", "One Euro filter"),
+    ("none", "None", "Network output as it is"),
+)
+TAKE_SMOOTHING_ITEMS = (
+    ("rts", "RTS smoother", "Kalman filter and Rauch-Tung-Striebel smoother: zero lag (recorded takes)"),
+    ("kalman", "Kalman", "Causal Kalman filter, as shown live"),
+    ("none", "None", "Network output as it is"),
+)
+
+#: The running session and what the timer writes to (module state: a session is not a Blender datum).
+_state: dict = {"session": None, "target": "", "journal": None, "note": ""}
+
+
+# ----------------------------------------------------------------------------- properties
+
+class SPARSEPOSE_PG_live_port(bpy.types.PropertyGroup):
+    device: StringProperty(name="Port", description="Device path or pyserial URL (e.g. /dev/ttyUSB0, COM3)")
+    segment: EnumProperty(name="Segment", items=SEGMENT_ITEMS, default="NONE")
+    description: StringProperty(name="Description")
+
+
+def _is_rig(self, obj) -> bool:
+    return armature.is_sparsepose_armature(obj)
+
+
+class SPARSEPOSE_PG_live(bpy.types.PropertyGroup):
+    ports: CollectionProperty(type=SPARSEPOSE_PG_live_port)
+    port_index: IntProperty(default=0)
+    protocol: EnumProperty(name="Protocol", items=PROTOCOL_ITEMS, default="xbus")
+    baud: IntProperty(name="Baud rate", min=9600, max=4_000_000, default=921600)
+    rate_hz: IntProperty(name="Rate", min=1, max=1000, default=100, description="Sensor sample rate (Hz)")
+    pose: EnumProperty(name="Pose", items=(("npose", "N-pose", "Arms down by the sides"),
+                                           ("tpose", "T-pose", "Arms straight out sideways")), default="npose")
+    calibrate_seconds: FloatProperty(name="Hold", min=0.5, max=10.0, default=2.0, unit="TIME_ABSOLUTE")
+    live_smoothing: EnumProperty(name="Live smoothing", items=LIVE_SMOOTHING_ITEMS, default="kalman")
+    take_smoothing: EnumProperty(name="Take smoothing", items=TAKE_SMOOTHING_ITEMS, default="rts")
+    take_folder: StringProperty(name="Takes", subtype="DIR_PATH", default="//sparsepose_takes",
+                                description="Where recordings are journaled (CSV + calibration JSON)")
+    target: PointerProperty(name="Armature", type=bpy.types.Object, poll=_is_rig,
+                            description="Armature driven live (empty: a SparsePose_Live armature is created)")
+    show_details: BoolProperty(name="Details", default=False)
+
+
+# ----------------------------------------------------------------------------- pose writing
+
+def session():
+    """The running LiveSession, or None."""
+    return _state["session"]
+
+
+def apply_pose(obj: bpy.types.Object, quats: np.ndarray) -> None:
+    """Write global segment orientations ``quats [23, 4]`` (core frame) to ``obj``'s pose bones, in bulk."""
+    rest, _ = armature.rest_pose(obj)
+    basis = bake.to_basis(rest, np.asarray(quats, dtype=float)[None])[0]
+    bones = obj.pose.bones
+    flat = np.empty(len(bones) * 4, dtype=np.float32)
+    bones.foreach_get("rotation_quaternion", flat)
+    flat = flat.reshape(-1, 4)
+    names = bones.keys()
+    flat[[names.index(n) for n in armature.BONE_NAMES]] = basis
+    bones.foreach_set("rotation_quaternion", flat.ravel())
+    obj.update_tag()
+
+
+def tick():
+    """Timer callback: the newest result onto the live armature. Returns the next interval (None: stop)."""
+    s = _state["session"]
+    if s is None:
+        return None
+    try:
+        r = s.drain()
+        obj = bpy.data.objects.get(_state["target"])
+        if r is not None and obj is not None and armature.is_sparsepose_armature(obj):
+            apply_pose(obj, r.quats)
+        _redraw_panels()
+    except Exception as exc:  # noqa: BLE001 - a timer that raises is dropped by Blender for good
+        _state["note"] = f"live update failed: {type(exc).__name__}: {exc}"
+    return TIMER_S
+
+
+def _redraw_panels() -> None:
+    wm = getattr(bpy.context, "window_manager", None)
+    for win in getattr(wm, "windows", []):
+        for area in win.screen.areas:
+            if area.type == "VIEW_3D":
+                for region in area.regions:
+                    if region.type == "UI":
+                        region.tag_redraw()
+
+
+def _start_timer() -> None:
+    if not bpy.app.timers.is_registered(tick):
+        bpy.app.timers.register(tick, first_interval=TIMER_S, persistent=True)
+
+
+def _stop_timer() -> None:
+    if bpy.app.timers.is_registered(tick):
+        bpy.app.timers.unregister(tick)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def detected_ports() -> list[tuple[str, str]]:
+    """``(device, description)`` of the serial ports pyserial sees (empty when pyserial is missing)."""
+    try:
+        from serial.tools import list_ports
+    except ImportError:
+        return []
+    return [(p.device, p.description or "") for p in sorted(list_ports.comports(), key=lambda p: p.device)]
+
+
+def port_configs(settings) -> list:
+    """The ``PortConfig`` list for the current settings (ValueError with a message when unusable)."""
+    from ..core.live.worker import PortConfig
+
+    used = [p for p in settings.ports if p.device.strip()]
+    if settings.protocol == "line":
+        chosen = [p for p in used if p.segment != "NONE"] or used
+        if not chosen:
+            raise ValueError("add the line-protocol port (one port carries every sensor)")
+        return [PortConfig(chosen[0].device.strip(), None, "line", settings.baud, float(settings.rate_hz))]
+    chosen = [p for p in used if p.segment != "NONE"]
+    if not chosen:
+        raise ValueError("give at least one port a segment (Pelvis, LeftLowerLeg, ...)")
+    return [PortConfig(p.device.strip(), p.segment, "xbus", settings.baud, float(settings.rate_hz)) for p in chosen]
+
+
+def live_target(context) -> bpy.types.Object:
+    """The armature to drive: the chosen one, else ``SparsePose_Live`` (created in the T-pose when missing)."""
+    s = context.scene.sparsepose_live
+    if armature.is_sparsepose_armature(s.target):
+        return s.target
+    obj = bpy.data.objects.get(LIVE_NAME)
+    if not armature.is_sparsepose_armature(obj):
+        obj = armature.create(LIVE_NAME, body.default_offsets(), armature.ROLE_ESTIMATE, context.collection)
+    s.target = obj
+    return obj
+
+
+def _model(context):
+    from . import importer
+
+    return importer.load_model(preferences.get(context).model_path or None)
+
+
+def connect(context, opener=None):
+    """Start a LiveSession for the scene's settings and the timer (returns the session)."""
+    from ..core.live.estimator import SensorOnlyEstimator, make_estimator
+    from ..core.live.session import LiveSession
+
+    settings = context.scene.sparsepose_live
+    cfg = port_configs(settings)
+    try:
+        est, note = make_estimator(_model(context), settings.live_smoothing)
+    except Exception as exc:  # noqa: BLE001 - no model file: show the sensors, say why
+        est, note = SensorOnlyEstimator(), f"no network model ({exc}): showing the sensor segments only"
+    sess = LiveSession(cfg, estimator=est, opener=opener)
+    sess.start()
+    obj = live_target(context)
+    _state.update(session=sess, target=obj.name, journal=None, note=note)
+    _start_timer()
+    return sess
+
+
+def disconnect() -> None:
+    """Stop the session's threads and the timer (a running recording's journal stays on disk)."""
+    sess = _state["session"]
+    _state["session"] = None
+    _stop_timer()
+    if sess is not None:
+        if sess.recording:
+            sess.stop_recording()
+        sess.stop()
+
+
+def take_folder(context) -> Path:
+    """The journal folder: the setting (``//`` = beside the .blend); ``~/sparsepose_takes`` for an unsaved file."""
+    text = context.scene.sparsepose_live.take_folder or "//sparsepose_takes"
+    if text.startswith("//") and not bpy.data.filepath:
+        return Path.home() / (text[2:] or "sparsepose_takes")
+    return Path(bpy.path.abspath(text))
+
+
+def start_recording(context) -> Path:
+    """Journal to the next free ``take_NNN.csv`` in the settings' folder."""
+    from ..core.live.recording import next_take_path
+
+    folder = take_folder(context)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = next_take_path(folder)
+    _state["session"].start_recording(path)
+    _state["journal"] = path
+    return path
+
+
+def stop_recording(context):
+    """End the recording: ``(take, journal path)``, the take resampled to the scene's frame rate."""
+    from . import importer
+
+    take = _state["session"].stop_recording(importer.scene_fps(context.scene), name=_journal_stem())
+    return take, _state["journal"]
+
+
+def _journal_stem() -> str:
+    j = _state["journal"]
+    return Path(j).stem if j else "live"
+
+
+def bake_take(context, take, journal: Path | None, mode: str = "rts"):
+    """Estimate ``take`` (the pipeline, smoothing ``mode``) and bake it as a new armature; returns the build result."""
+    from ..core import pipeline
+    from . import importer, modes
+
+    model = _model(context)
+    mode = modes.usable(mode, model.has_variance)
+    est = pipeline.estimate(take, model, mode, None)
+    opts = importer.ImportOptions(mode=mode, name=take.name)
+    return importer.build(context, est, opts, source=str(journal or ""))
+
+
+# ----------------------------------------------------------------------------- operators
+
+class SPARSEPOSE_OT_live_refresh_ports(bpy.types.Operator):
+    """List the serial ports of this computer (keeps the segments already chosen)"""
+
+    bl_idname = "sparsepose.live_refresh_ports"
+    bl_label = "Refresh Ports"
+
+    def execute(self, context):
+        s = context.scene.sparsepose_live
+        known = {p.device: p.segment for p in s.ports}
+        found = detected_ports()
+        manual = [(p.device, p.segment, p.description) for p in s.ports if p.device not in dict(found)]
+        default = preferences.get(context).serial_port
+        if default and default not in dict(found) and default not in [m[0] for m in manual]:
+            manual.append((default, "NONE", "from the preferences"))
+        s.ports.clear()
+        free = [seg for seg in body.SENSORS if seg not in known.values()]
+        for dev, desc in found:
+            item = s.ports.add()
+            item.device, item.description = dev, desc
+            item.segment = known.get(dev) or (free.pop(0) if free and s.protocol == "xbus" else "NONE")
+        for dev, seg, desc in manual:
+            item = s.ports.add()
+            item.device, item.segment, item.description = dev, seg, desc
+        self.report({"INFO"}, f"{len(found)} serial port(s) found")
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_add_port(bpy.types.Operator):
+    """Add a port by hand (a path such as /dev/pts/3 from the simulator, or a pyserial URL)"""
+
+    bl_idname = "sparsepose.live_add_port"
+    bl_label = "Add Port"
+
+    device: StringProperty(name="Port")
+    segment: EnumProperty(name="Segment", items=SEGMENT_ITEMS, default="NONE")
+
+    def execute(self, context):
+        item = context.scene.sparsepose_live.ports.add()
+        item.device, item.segment = self.device, self.segment
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_remove_port(bpy.types.Operator):
+    """Remove the selected port from the list"""
+
+    bl_idname = "sparsepose.live_remove_port"
+    bl_label = "Remove Port"
+
+    def execute(self, context):
+        s = context.scene.sparsepose_live
+        if 0 <= s.port_index < len(s.ports):
+            s.ports.remove(s.port_index)
+            s.port_index = max(0, s.port_index - 1)
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_connect(bpy.types.Operator):
+    """Open the ports and show the sensors live on the armature"""
+
+    bl_idname = "sparsepose.live_connect"
+    bl_label = "Connect"
+
+    @classmethod
+    def poll(cls, context):
+        return _state["session"] is None
+
+    def execute(self, context):
+        try:
+            sess = connect(context)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        failed = sess.wait_open(1.0)
+        for st in sess.status().ports:
+            if st.baud_warning:
+                self.report({"WARNING"}, f"{st.port}: {st.baud_warning}")
+        if failed:
+            self.report({"WARNING"}, f"cannot open {', '.join(failed)} yet (retrying every second)")
+        else:
+            self.report({"INFO"}, f"connected: {len(sess.ports)} port(s)")
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_disconnect(bpy.types.Operator):
+    """Close the ports (a recording in progress keeps its journal on disk)"""
+
+    bl_idname = "sparsepose.live_disconnect"
+    bl_label = "Disconnect"
+
+    @classmethod
+    def poll(cls, context):
+        return _state["session"] is not None
+
+    def execute(self, context):
+        was_recording = _state["session"].recording
+        disconnect()
+        if was_recording and _state["journal"]:
+            self.report({"WARNING"}, f"recording ended unbaked; its journal is {_state['journal']}")
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_calibrate(bpy.types.Operator):
+    """Hold the chosen pose still: sensor-to-segment offsets and the heading (the body faces −Y)"""
+
+    bl_idname = "sparsepose.live_calibrate"
+    bl_label = "Calibrate"
+
+    @classmethod
+    def poll(cls, context):
+        s = _state["session"]
+        return s is not None and not s.calibrating
+
+    def execute(self, context):
+        st = context.scene.sparsepose_live
+        _state["session"].calibrate(st.pose, st.calibrate_seconds)
+        self.report({"INFO"}, f"hold the {st.pose.replace('pose', '-pose').upper()} for {st.calibrate_seconds:g} s")
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_reset_heading(bpy.types.Operator):
+    """Turn the live body so that it faces −Y now"""
+
+    bl_idname = "sparsepose.live_reset_heading"
+    bl_label = "Reset Heading"
+
+    @classmethod
+    def poll(cls, context):
+        return _state["session"] is not None
+
+    def execute(self, context):
+        _state["session"].reset_heading()
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_record(bpy.types.Operator):
+    """Record every frame (journaled to disk as it arrives)"""
+
+    bl_idname = "sparsepose.live_record"
+    bl_label = "Record"
+
+    @classmethod
+    def poll(cls, context):
+        s = _state["session"]
+        return s is not None and not s.recording
+
+    def execute(self, context):
+        path = start_recording(context)
+        self.report({"INFO"}, f"recording → {path}")
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_stop(bpy.types.Operator):
+    """Stop recording and bake the take (network + smoother) as a new armature"""
+
+    bl_idname = "sparsepose.live_stop"
+    bl_label = "Stop"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        s = _state["session"]
+        return s is not None and s.recording
+
+    def execute(self, context):
+        take, journal = stop_recording(context)
+        if take is None or take.n_frames < 2:
+            self.report({"WARNING"}, "nothing was recorded")
+            return {"CANCELLED"}
+        try:
+            res = bake_take(context, take, journal, context.scene.sparsepose_live.take_smoothing)
+        except Exception as exc:  # noqa: BLE001 - the journal is safe; say where it is
+            self.report({"ERROR"}, f"could not bake the take ({exc}); it is saved as {journal}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{res.summary()} (journal {journal})")
+        return {"FINISHED"}
+
+
+# ----------------------------------------------------------------------------- panel
+
+class SPARSEPOSE_UL_live_ports(bpy.types.UIList):
+    bl_idname = "SPARSEPOSE_UL_live_ports"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.prop(item, "device", text="", emboss=False)
+        if data.protocol == "xbus":
+            row.prop(item, "segment", text="")
+
+
+class SPARSEPOSE_PT_live(bpy.types.Panel):
+    bl_label = "SparsePose Live"
+    bl_idname = "SPARSEPOSE_PT_live"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "SparsePose"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        s = context.scene.sparsepose_live
+        sess = _state["session"]
+        col = layout.column(align=True)
+        col.enabled = sess is None
+        col.prop(s, "protocol", text="")
+        row = col.row(align=True)
+        row.prop(s, "baud")
+        row.prop(s, "rate_hz")
+        row = layout.row()
+        row.enabled = sess is None
+        row.template_list(SPARSEPOSE_UL_live_ports.bl_idname, "", s, "ports", s, "port_index", rows=3)
+        side = row.column(align=True)
+        side.operator(SPARSEPOSE_OT_live_refresh_ports.bl_idname, text="", icon="FILE_REFRESH")
+        side.operator(SPARSEPOSE_OT_live_add_port.bl_idname, text="", icon="ADD")
+        side.operator(SPARSEPOSE_OT_live_remove_port.bl_idname, text="", icon="REMOVE")
+        layout.prop(s, "target")
+        row = layout.row(align=True)
+        if sess is None:
+            row.prop(s, "live_smoothing", text="")
+            row.operator(SPARSEPOSE_OT_live_connect.bl_idname, icon="PLAY")
+            return
+        row.operator(SPARSEPOSE_OT_live_disconnect.bl_idname, icon="CANCEL")
+        st = sess.status()
+        box = layout.box()
+        row = box.row(align=True)
+        row.prop(s, "pose", text="")
+        row.prop(s, "calibrate_seconds")
+        row = box.row(align=True)
+        row.operator(SPARSEPOSE_OT_live_calibrate.bl_idname, icon="ARMATURE_DATA")
+        row.operator(SPARSEPOSE_OT_live_reset_heading.bl_idname, icon="ORIENTATION_GIMBAL")
+        box.label(text=st.calibration)
+        box = layout.box()
+        box.prop(s, "take_folder")
+        row = box.row(align=True)
+        row.prop(s, "take_smoothing", text="")
+        if st.recording:
+            row.operator(SPARSEPOSE_OT_live_stop.bl_idname, icon="SNAP_FACE")
+            box.label(text=f"● {st.recorded_frames} frames → {Path(st.journal).name}", icon="REC")
+        else:
+            row.operator(SPARSEPOSE_OT_live_record.bl_idname, icon="REC")
+        lat = "–" if st.latency_ms is None else f"{st.latency_ms:.0f} ms"
+        layout.label(text=f"{st.frames_per_s:.0f} frames/s, latency {lat}, {st.estimator}")
+        for p in st.ports:
+            box = layout.box()
+            icon = {"streaming": "CHECKMARK", "disconnected": "ERROR", "no-data": "QUESTION"}.get(p.state, "TIME")
+            box.label(text=f"{p.segment or 'all sensors'}: {p.port}", icon=icon)
+            box.label(text=f"{p.state} · {p.packets_per_s:.0f} pkt/s · {p.frames_per_s:.0f} fr/s · "
+                           f"damaged {p.damaged} · dropped {p.dropped}")
+            for text in (p.message, p.last_error if p.state != "streaming" else "", p.baud_warning):
+                if text:
+                    box.label(text=text[:120])
+        for text in (_state["note"], st.note):
+            if text:
+                layout.label(text=text[:120], icon="INFO")
+
+
+CLASSES = (
+    SPARSEPOSE_PG_live_port, SPARSEPOSE_PG_live,
+    SPARSEPOSE_OT_live_refresh_ports, SPARSEPOSE_OT_live_add_port, SPARSEPOSE_OT_live_remove_port,
+    SPARSEPOSE_OT_live_connect, SPARSEPOSE_OT_live_disconnect, SPARSEPOSE_OT_live_calibrate,
+    SPARSEPOSE_OT_live_reset_heading, SPARSEPOSE_OT_live_record, SPARSEPOSE_OT_live_stop,
+    SPARSEPOSE_UL_live_ports, SPARSEPOSE_PT_live,
+)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.sparsepose_live = PointerProperty(type=SPARSEPOSE_PG_live)
+
+
+def unregister() -> None:
+    disconnect()
+    _stop_timer()
+    if hasattr(bpy.types.Scene, "sparsepose_live"):
+        del bpy.types.Scene.sparsepose_live
+    for cls in reversed(CLASSES):
+        if getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)
+    _state.update(session=None, target="", journal=None, note="")

@@ -1,0 +1,167 @@
+"""Live mode UI through the bpy module: registration, the timer writing the newest pose, a pty session end to end."""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon.blender import armature, live_ui  # noqa: E402
+from addon.core import body, synthetic  # noqa: E402
+from addon.core import rotations as rot  # noqa: E402
+from addon.core.live.session import LiveResult  # noqa: E402
+
+
+def _rig(name="Rig"):
+    return armature.create(name, body.default_offsets(), armature.ROLE_ESTIMATE, bpy.context.collection)
+
+
+def _result(quats, index=1):
+    return LiveResult(0.0, quats, quats[body.SENSOR_SEGMENTS], np.ones(5, bool), True, 0.001, index)
+
+
+class _FakeSession:
+    """Hands out queued results the way LiveSession.drain does (newest, then None)."""
+
+    def __init__(self, results):
+        self.results = list(results)
+        self.recording = False
+        self.stopped = False
+
+    def drain(self):
+        if not self.results:
+            return None
+        r = self.results[-1]
+        self.results.clear()
+        return r
+
+    def stop(self):
+        self.stopped = True
+
+
+def _random_pose(seed):
+    rng = np.random.default_rng(seed)
+    return rot.exp(rng.normal(scale=0.5, size=(body.N_SEGMENTS, 3)))
+
+
+@pytest.fixture
+def live_unregistered():
+    """live_ui unregistered for the test (the session's add-on fixture may have registered it); restored after."""
+    was = live_ui.SPARSEPOSE_PT_live.is_registered
+    if was:
+        live_ui.unregister()
+    yield
+    if was:
+        live_ui.register()
+
+
+def test_register_unregister_leaves_no_trace(live_unregistered):
+    names = [c.__name__ for c in live_ui.CLASSES]
+    live_ui.register()
+    try:
+        assert all(c.is_registered for c in live_ui.CLASSES)
+        assert all(getattr(bpy.types, n, None) is not None for n in names if "_PG_" not in n)
+        assert hasattr(bpy.types.Scene, "sparsepose_live")
+        assert hasattr(bpy.ops.sparsepose, "live_connect")
+        assert bpy.types.SPARSEPOSE_PT_live.bl_category == "SparsePose"
+        live_ui._start_timer()
+        assert bpy.app.timers.is_registered(live_ui.tick)
+    finally:
+        live_ui.unregister()
+    assert not hasattr(bpy.types.Scene, "sparsepose_live")
+    assert not any(getattr(c, "is_registered", False) for c in live_ui.CLASSES)
+    assert not bpy.app.timers.is_registered(live_ui.tick)
+    assert live_ui.session() is None
+
+
+def test_tick_applies_only_the_newest_pose(scene):
+    obj = _rig()
+    older, newest = _random_pose(1), _random_pose(2)
+    fake = _FakeSession([_result(older, 1), _result(newest, 2)])
+    live_ui._state.update(session=fake, target=obj.name)
+    try:
+        assert live_ui.tick() == pytest.approx(live_ui.TIMER_S)
+    finally:
+        live_ui._state.update(session=None, target="")
+    rest, _ = armature.rest_pose(obj)
+    want = live_ui.bake.to_basis(rest, newest[None])[0]
+    got = np.array([obj.pose.bones[n].rotation_quaternion[:] for n in armature.BONE_NAMES])
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    # the evaluated pose: every bone's armature-space rotation is G_i · R_i
+    bpy.context.view_layer.update()
+    mats = np.array([np.array(obj.pose.bones[n].matrix)[:3, :3] for n in armature.BONE_NAMES])
+    np.testing.assert_allclose(rot.canonical(rot.from_matrix(mats)),
+                               rot.canonical(rot.multiply(newest, rest)), atol=1e-5)
+    # nothing new: the pose stays; no session: the timer ends
+    live_ui._state.update(session=fake, target=obj.name)
+    try:
+        live_ui.tick()
+    finally:
+        live_ui._state.update(session=None, target="")
+    np.testing.assert_allclose(np.array([obj.pose.bones[n].rotation_quaternion[:] for n in armature.BONE_NAMES]),
+                               want, atol=1e-6)
+    assert live_ui.tick() is None
+
+
+def test_port_configs_from_settings(scene):
+    s = scene.sparsepose_live
+    s.ports.clear()
+    with pytest.raises(ValueError):
+        live_ui.port_configs(s)
+    for dev, seg in (("/dev/a", "Pelvis"), ("/dev/b", "NONE"), ("/dev/c", "RightForeArm")):
+        item = s.ports.add()
+        item.device, item.segment = dev, seg
+    s.protocol, s.baud, s.rate_hz = "xbus", 460800, 120
+    cfg = live_ui.port_configs(s)
+    assert [(c.port, c.segment, c.baud, c.rate_hz) for c in cfg] == [
+        ("/dev/a", "Pelvis", 460800, 120.0), ("/dev/c", "RightForeArm", 460800, 120.0)]
+    s.protocol = "line"
+    (c,) = live_ui.port_configs(s)
+    assert c.protocol == "line" and c.segment is None
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="pseudo-terminals need POSIX")
+def test_connect_stream_record_stop_over_ptys(scene, tmp_path):
+    from addon.core.live.simulator import PtySimulator
+
+    q, _ = synthetic.walking_take(seconds=1.5, fps=100.0).sensors()
+    sim = PtySimulator(q, 100.0, "line", link_dir=tmp_path / "pty")
+    s = scene.sparsepose_live
+    s.ports.clear()
+    item = s.ports.add()
+    item.device = sim.paths[0]
+    s.protocol, s.take_folder = "line", str(tmp_path / "takes")
+    assert bpy.ops.sparsepose.live_connect() == {"FINISHED"}
+    try:
+        sess = live_ui.session()
+        assert sess is not None and bpy.app.timers.is_registered(live_ui.tick)
+        obj = bpy.data.objects[live_ui._state["target"]]
+        assert armature.is_sparsepose_armature(obj)
+        assert bpy.ops.sparsepose.live_record() == {"FINISHED"}
+        sim.start()
+        while not sim.done:  # timers never run in background mode: call the callback like Blender would
+            live_ui.tick()
+            time.sleep(live_ui.TIMER_S)
+        time.sleep(0.3)
+        live_ui.tick()
+        shown = np.array([obj.pose.bones[n].rotation_quaternion[:] for n in armature.BONE_NAMES])
+        assert np.abs(shown - np.array([1.0, 0, 0, 0])).max() > 0.05  # the live pose moved
+        st = sess.status()
+        assert st.recorded_frames == 150 and st.ports[0].damaged == 0
+        take, journal = live_ui.stop_recording(bpy.context)
+        assert take.n_frames == 90 and take.fps == 60.0  # 1.49 s of device time at the scene's 60 fps
+        assert journal.is_file() and journal.parent == tmp_path / "takes"
+        try:
+            res = live_ui.bake_take(bpy.context, take, journal)
+        except Exception as exc:  # noqa: BLE001
+            if "model" in str(exc).lower() or "smoothing" in str(exc).lower() or isinstance(exc, ImportError):
+                pytest.skip(f"baking needs the network model and smoothing module: {exc}")
+            raise
+        assert res.obj.animation_data.action is not None and res.frames == take.n_frames
+    finally:
+        bpy.ops.sparsepose.live_disconnect()
+        sim.close()
+    assert live_ui.session() is None and not bpy.app.timers.is_registered(live_ui.tick)
