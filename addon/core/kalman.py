@@ -180,52 +180,118 @@ def closed_loop_radius(k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
     return np.where(disc < 0.0, np.sqrt(np.maximum(det, 0.0)), real)
 
 
-def warmup_frames(radius: float, start_error: float = 1.0, tol: float = 1e-12) -> int:
-    """Frames after which an error of ``start_error`` has shrunk below ``tol`` at contraction ``radius``."""
+def warmup_frames(radius: float, start_error: float = 0.5, tol: float = 1e-11) -> int:
+    """Frames after which an error of ``start_error`` has shrunk below ``tol`` at contraction ``radius``.
+
+    A margin of 1.3× covers the transient growth of the non-normal 2×2 closed loop.
+    """
     radius = float(radius)
     if radius <= 0.0:
         return 4
     if radius >= 1.0:
         return 1 << 30
-    return int(1.5 * math.log(tol / start_error) / math.log(radius)) + 16
+    return int(1.3 * math.log(tol / start_error) / math.log(radius)) + 16
 
 
 # --------------------------------------------------------------------------- quaternion components
 # Quaternions as tuples (w, x, y, z) of same-shaped arrays: every op is one contiguous numpy call.
 
 
+# Cos(θ/2) and sin(θ/2)/θ as polynomials in θ² (Taylor): with m terms the first omitted cos
+# term (θ²/4)^m/(2m)! stays below 2⁻⁵⁴ for θ² ≤ _POLY_MAX[m], so the result is exact to rounding.
+_COS_C = tuple((-1) ** n / (4.0**n * math.factorial(2 * n)) for n in range(8))
+_SINC_C = tuple((-1) ** n * 0.5 / (4.0**n * math.factorial(2 * n + 1)) for n in range(8))
+_POLY_MAX = tuple((m, 4.0 * (2.0**-54 * math.factorial(2 * m)) ** (1.0 / m)) for m in range(4, 9))
+
+
+def _horner(c: tuple, x: np.ndarray) -> np.ndarray:
+    r = c[-1] * x
+    for a in c[-2:0:-1]:
+        r += a
+        r *= x
+    r += c[0]
+    return r
+
+
 def qexp_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
-    """Exp of a rotation vector given as components → ``(w, x, y, z)``."""
-    ang = np.sqrt(x * x + y * y + z * z)
-    h = 0.5 * ang
-    k = np.sin(h)
-    k /= np.maximum(ang, _TINY)  # sin(h)/angle; 0/_TINY = 0 keeps the zero rotation exact
-    return np.cos(h), x * k, y * k, z * k
+    """Exp of a rotation vector given as components → ``(w, x, y, z)``.
+
+    Angles up to ~1.3 rad (every per-frame increment in practice) use Taylor polynomials of
+    the lowest degree that is exact to rounding for the largest angle present (numpy's
+    ``sin``/``cos`` are slow); larger ones the trig form.
+    """
+    a2 = x * x
+    a2 += y * y
+    a2 += z * z
+    top = float(a2.max(initial=0.0))
+    for m, lim in _POLY_MAX:
+        if top <= lim:
+            c, k = _horner(_COS_C[:m], a2), _horner(_SINC_C[:m], a2)
+            break
+    else:
+        ang = np.sqrt(a2)
+        h = 0.5 * ang
+        k = np.sin(h)
+        k /= np.maximum(ang, _TINY)  # sin(h)/angle; 0/_TINY = 0 keeps the zero rotation exact
+        c = np.cos(h)
+    return c, x * k, y * k, z * k
 
 
 def qmul_c(a: tuple, b: tuple) -> tuple:
-    """Hamilton product of component tuples."""
+    """Hamilton product ``a ⊗ b`` of component tuples."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
+    w = aw * bw
+    w -= ax * bx
+    w -= ay * by
+    w -= az * bz
+    x = aw * bx
+    x += ax * bw
+    x += ay * bz
+    x -= az * by
+    y = aw * by
+    y -= ax * bz
+    y += ay * bw
+    y += az * bx
+    z = aw * bz
+    z += ax * by
+    z -= ay * bx
+    z += az * bw
+    return w, x, y, z
 
 
 def qconjmul_c(a: tuple, b: tuple) -> tuple:
     """``a⁻¹ ⊗ b`` for unit component tuples."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return (aw * bw + ax * bx + ay * by + az * bz,
-            aw * bx - ax * bw - ay * bz + az * by,
-            aw * by + ax * bz - ay * bw - az * bx,
-            aw * bz - ax * by + ay * bx - az * bw)
+    w = aw * bw
+    w += ax * bx
+    w += ay * by
+    w += az * bz
+    x = aw * bx
+    x -= ax * bw
+    x -= ay * bz
+    x += az * by
+    y = aw * by
+    y += ax * bz
+    y -= ay * bw
+    y -= az * bx
+    z = aw * bz
+    z -= ax * by
+    z += ay * bx
+    z -= az * bw
+    return w, x, y, z
 
 
 def qlog_c(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
-    """Log on the short path (angle ≤ π) → rotation-vector components; sign-invariant in ``q``."""
-    s = np.sqrt(x * x + y * y + z * z)
+    """Log on the short path (angle ≤ π) → rotation-vector components.
+
+    Invariant to the sign and to the norm of ``q``: ``Log(c·q) = Log(q)`` for any ``c ≠ 0``.
+    """
+    s = x * x
+    s += y * y
+    s += z * z
+    np.sqrt(s, out=s)
     k = np.arctan2(s, np.abs(w))
     k *= np.copysign(2.0, w)
     k /= np.maximum(s, _TINY)
@@ -251,14 +317,14 @@ def vdist(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarray:
     return m
 
 
-def to_components(q: np.ndarray) -> np.ndarray:
-    """``[F, K, 4]`` → contiguous ``[4, F, K]``."""
-    return np.ascontiguousarray(np.moveaxis(np.asarray(q, dtype=float), -1, 0))
-
-
-def from_components(c: np.ndarray) -> np.ndarray:
-    """``[4, F, K]`` → ``[F, K, 4]`` (a view)."""
-    return np.moveaxis(c, 0, -1)
+def padded_components(a: np.ndarray, n_pad: int, fill: Sequence[float]) -> np.ndarray:
+    """``[F, K, C]`` → contiguous components ``[C, n_pad, K]``, rows past F set to ``fill [C]``."""
+    F = a.shape[0]
+    out = np.empty((a.shape[-1], n_pad) + a.shape[1:-1])
+    out[:, :F] = np.moveaxis(a, -1, 0)
+    if n_pad > F:
+        out[:, F:] = np.asarray(fill, float).reshape((-1, 1) + (1,) * (a.ndim - 2))
+    return out
 
 
 # --------------------------------------------------------------------------- blocked recursion
@@ -270,7 +336,7 @@ class BlockPlan:
 
     Block 0 runs steps ``[0, length + warmup)`` from the true initial state; block ``b ≥ 1`` runs
     ``[b·length, (b+1)·length + warmup)`` and keeps the last ``length``. Outputs must be allocated
-    with ``n_pad`` rows (steps past ``n`` read clipped inputs and write into the padding).
+    with ``n_pad`` rows; inputs too (or clipped), since the last block runs into the padding.
     """
 
     n: int
@@ -287,13 +353,13 @@ class BlockPlan:
         return (0 if b == 0 else b * self.length + self.warmup), (b + 1) * self.length + self.warmup
 
 
-#: Numpy-call overhead over per-block cost, in frames: sets the number of blocks (measured, 2 cores).
+#: Per-step numpy overhead over per-block cost, in blocks: sets the number of blocks (measured).
 _BLOCK_COST_RATIO = 40.0
 _MIN_BLOCKED_STEPS = 2048
 
 
 def plan_blocks(n: int, warmup: int, n_blocks: int | None = None) -> BlockPlan:
-    """A :class:`BlockPlan` for ``n`` steps that need ``warmup`` steps to forget a guessed state.
+    """A :class:`BlockPlan` for ``n`` steps whose recursion forgets a guessed state in ``warmup`` steps.
 
     The number of blocks minimises (steps) × (cost per step) ≈ ``(n/B + W)(c0 + c1·B)``:
     ``B ≈ sqrt(c0/c1 · n / W)``; one block (the plain sequential loop) for short or slowly
@@ -308,7 +374,7 @@ def plan_blocks(n: int, warmup: int, n_blocks: int | None = None) -> BlockPlan:
             n_blocks = int(round(math.sqrt(_BLOCK_COST_RATIO * n / warmup)))
             n_blocks = max(1, min(n_blocks, n // (2 * warmup)))
     n_blocks = max(1, int(n_blocks))
-    if n_blocks == 1:
+    if n_blocks == 1 or n <= warmup + n_blocks:
         return BlockPlan(n, 1, n, 0)
     length = -(-(n - warmup) // n_blocks)
     n_blocks = -(-(n - warmup) // length)
@@ -328,58 +394,65 @@ def _put(state: State, sel, values: State) -> State:
     return tuple(out)
 
 
+Step = Callable[[State, np.ndarray, "slice | np.ndarray"], State]
+
+
 def run_blocked(
     plan: BlockPlan,
-    step: Callable[[State, np.ndarray], State],
+    step: Step,
     init: State,
     guess: Callable[[np.ndarray], State] | None = None,
     dist: Callable[[State, State], np.ndarray] | None = None,
-    tol: float = 1e-12,
+    tol: float = 1e-11,
 ) -> dict:
-    """Run the recursion ``state = step(state, idx)`` over steps ``0 … n−1`` as planned.
+    """Run the recursion ``state = step(state, idx, wr)`` over steps ``0 … n−1`` as planned.
 
-    ``step`` gets the state (arrays with the block axis first, ``[B, ...]``) and the step index
-    of every block ``idx [B]`` (may exceed ``n − 1`` in the padding: clip when reading inputs),
-    writes its outputs at ``idx`` and returns the next state. ``init`` is the state before step 0
-    (block axis of size 1); ``guess(idx)`` an approximate state before steps ``idx``;
-    ``dist(a, b) -> [B]`` the discrepancy of two states (sign-invariant for quaternions).
+    ``step`` gets the state (arrays with the block axis first, ``[B, ...]``), the step index of
+    every block ``idx [B]`` (reaching into the padding, ``< n_pad``) and the same rows as an
+    index for writing, ``wr`` (a strided ``slice`` when all blocks run, else ``idx``); it writes
+    its outputs and returns the next state. ``init`` is the state before step 0 (block axis of
+    size 1); ``guess(idx)`` an approximate state before steps ``idx``; ``dist(a, b) -> [B]`` the
+    discrepancy of two states (sign-invariant for quaternions).
 
-    Returns ``{"start": state, "end": state, "passes": int, "reruns": int}``: every block's
-    state at the start of its kept steps and at the end (for sign alignment by the caller).
     Blocks whose warm-up did not reach the previous block's end state within ``tol`` are run
     again from that state until all agree, so the outputs are those of the sequential loop.
+    Returns ``{"start", "end", "passes", "reruns", "blocks", "warmup"}``: every block's state
+    at the start of its kept steps and at the end (for sign alignment by the caller).
     """
     B, L, W = plan.blocks, plan.length, plan.warmup
+    stats = {"passes": 1, "reruns": 0, "blocks": B, "warmup": W}
     if B == 1:
         state = init
+        ar = np.arange(plan.n)
         for j in range(plan.n):
-            state = step(state, np.array([j]))
-        return {"start": init, "end": state, "passes": 1, "reruns": 0}
+            state = step(state, ar[j:j + 1], slice(j, j + 1))
+        return {"start": init, "end": state, **stats}
     if guess is None or dist is None:
         raise ValueError("a blocked run needs guess() and dist()")
     starts = np.arange(B) * L
     g = guess(starts[1:])
     state = tuple(np.concatenate((a, b), axis=0) for a, b in zip(init, g))
     start = state
+    span = (B - 1) * L + 1
     for j in range(L + W):
         if j == W:
             start = state
-        state = step(state, starts + j)
+        state = step(state, starts + j, slice(j, j + span, L))
     end = state
-    passes, reruns = 1, 0
     while True:
         d = dist(_take(start, slice(1, None)), _take(end, slice(None, -1)))
         bad = np.nonzero(~(d <= tol))[0] + 1
         if bad.size == 0:
             break
-        passes += 1
-        reruns += int(bad.size)
+        stats["passes"] += 1
+        stats["reruns"] += int(bad.size)
         s = _take(end, bad - 1)
         start = _put(start, bad, s)
         for j in range(W, L + W):
-            s = step(s, bad * L + j)
+            idx = bad * L + j
+            s = step(s, idx, idx)
         end = _put(end, bad, s)
-    return {"start": start, "end": end, "passes": passes, "reruns": reruns}
+    return {"start": start, "end": end, **stats}
 
 
 def block_signs(plan: BlockPlan, start_q: tuple, end_q: tuple) -> np.ndarray | None:
@@ -398,7 +471,7 @@ def block_signs(plan: BlockPlan, start_q: tuple, end_q: tuple) -> np.ndarray | N
 
 
 def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.ndarray) -> None:
-    """Multiply, in place, each block's kept rows of ``arrays`` (``[n_pad, K, C]``) by its sign ``[K]``."""
+    """Multiply, in place, each block's kept rows of component arrays ``[C, n_pad, K]`` by its sign ``[K]``."""
     if signs is None:
         return
     for b in range(1, plan.blocks):
@@ -406,7 +479,7 @@ def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.nda
             continue
         a0, a1 = plan.kept(b)
         for a in arrays:
-            a[a0:a1] *= signs[b][:, None]
+            a[:, a0:a1] *= signs[b]
 
 
 # --------------------------------------------------------------------------- covariances
@@ -433,61 +506,6 @@ def initial_covariance(shape: tuple[int, ...], dt: float) -> tuple[np.ndarray, n
     return (np.full(shape, P0_ANGLE_VAR), np.zeros(shape), np.full(shape, (P0_OMEGA_SD * dt) ** 2))
 
 
-def _covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, K: int, n: int):
-    """Predicted and filtered covariances and gains over ``n`` frames.
-
-    ``r`` is ``[K, 3]`` (constant) or ``[n, K, 3]``; ``g`` None (all valid) or ``[n, K]`` float.
-    Returns ``(pp, p, k0, k1)`` with pp/p tuples of three arrays ``[T, K, 3]``; ``T < n`` when the
-    recursion reached its fixed point (row ``T − 1`` then holds for every later frame).
-    """
-    q00, q01, q11 = qn
-    p00, p01, p11 = initial_covariance((K, 3), dt)
-    if r.ndim == 2 and g is None:
-        rows = []
-        for t in range(n):
-            out = _cov_step(p00, p01, p11, q00, q01, q11, r, 1.0)
-            rows.append(out)
-            if t > 0:
-                prev = rows[-2]
-                same = True
-                for a, b in zip(out[:6], prev[:6]):
-                    if np.any(np.abs(a - b) > 1e-15 * np.abs(b)):
-                        same = False
-                        break
-                if same:
-                    break
-            p00, p01, p11 = out[3:6]
-        cols = [np.stack([row[i] for row in rows]) for i in range(8)]
-        return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
-    # time-varying: the same recursion through run_blocked
-    rr = np.broadcast_to(r, (n, K, 3))
-    gg = np.ones((n, K, 1)) if g is None else np.asarray(g, float).reshape(n, K, 1)
-    k0s, k1s = steady_state_gains(rr.mean(axis=0), q11)
-    plan = plan_blocks(n, warmup_frames(float(closed_loop_radius(k0s, k1s).max())))
-    outs = [np.empty((plan.n_pad, K, 3)) for _ in range(8)]
-    last = n - 1
-
-    def step(state, idx):
-        ri = np.minimum(idx, last)
-        res = _cov_step(state[0], state[1], state[2], q00, q01, q11, rr[ri], gg[ri])
-        for o, v in zip(outs, res):
-            o[idx] = v
-        return res[3:6]
-
-    def guess(idx):
-        rl = rr[np.minimum(idx, last)]
-        return steady_state_covariance(rl, q11)
-
-    def dist(a, b):
-        scale01 = np.sqrt(np.abs(b[0] * b[2])) + _TINY
-        return vdist([(a[0] - b[0]) / (b[0] + _TINY), (a[1] - b[1]) / scale01, (a[2] - b[2]) / (b[2] + _TINY)],
-                     [np.zeros_like(b[0])] * 3)
-
-    run_blocked(plan, step, (p00[None], p01[None], p11[None]), guess, dist, tol=1e-12)
-    cols = [o[:n] for o in outs]
-    return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
-
-
 def steady_state_covariance(r_var: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steady-state filtered ``(p00, p01, p11)`` (per-frame units) for ``R = r_var`` and ``q = σa² q_scale Δt⁴``.
 
@@ -498,6 +516,56 @@ def steady_state_covariance(r_var: np.ndarray, q: np.ndarray) -> tuple[np.ndarra
     return k0 * r_var, k1 * r_var, k0 * k1 * r_var / (1.0 - k0) - 0.5 * np.asarray(q, float)
 
 
+def _cov_dist(a: State, b: State) -> np.ndarray:
+    s01 = np.sqrt(np.abs(b[0] * b[2])) + _TINY
+    return vdist([(a[0] - b[0]) / (b[0] + _TINY), (a[1] - b[1]) / s01, (a[2] - b[2]) / (b[2] + _TINY)],
+                 [np.zeros_like(b[0])] * 3)
+
+
+def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: int):
+    """Predicted and filtered covariances and gains over ``n`` frames (data-independent).
+
+    ``r`` is ``[K, 3]`` (constant) or ``[n, K, 3]``; ``g`` None (all frames measured) or ``[n, K]``
+    (1.0 measured, 0.0 predict-only); ``qn`` is ``(q00, q01, q11)`` ``[K, 3]``. Returns
+    ``(P_pred, P, k0, k1)``, P's as tuples ``(p00, p01, p11)`` of ``[T, K, 3]`` arrays: ``T < n``
+    when R is constant and every frame measured and the recursion reached its fixed point
+    (row ``T − 1`` then holds for every later frame), else ``T = n``.
+    """
+    q00, q01, q11 = qn
+    K = q00.shape[0]
+    p00, p01, p11 = initial_covariance((K, 3), dt)
+    if r.ndim == 2 and g is None:
+        rows = []
+        for t in range(n):
+            out = _cov_step(p00, p01, p11, q00, q01, q11, r, 1.0)
+            rows.append(out)
+            if t > 0 and all(np.all(np.abs(a - b) <= 1e-15 * np.abs(b)) for a, b in zip(out[:6], rows[-2][:6])):
+                break
+            p00, p01, p11 = out[3:6]
+        cols = [np.stack([row[i] for row in rows]) for i in range(8)]
+        return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
+    rr = np.broadcast_to(r, (n, K, 3))
+    gg = np.ones((n, K, 1)) if g is None else np.asarray(g, float).reshape(n, K, 1)
+    k0s, k1s = steady_state_gains(rr.mean(axis=0), q11)
+    plan = plan_blocks(n, warmup_frames(float(closed_loop_radius(k0s, k1s).max())))
+    outs = [np.empty((plan.n_pad, K, 3)) for _ in range(8)]
+    last = n - 1
+
+    def step(state, idx, wr):
+        ri = np.minimum(idx, last)
+        res = _cov_step(state[0], state[1], state[2], q00, q01, q11, rr[ri], gg[ri])
+        for o, v in zip(outs, res):
+            o[wr] = v
+        return res[3:6]
+
+    def guess(idx):
+        return steady_state_covariance(rr[np.minimum(idx, last)], q11)
+
+    run_blocked(plan, step, (p00[None], p01[None], p11[None]), guess, _cov_dist, tol=1e-12)
+    cols = [o[:n] for o in outs]
+    return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
+
+
 # --------------------------------------------------------------------------- the filter
 
 
@@ -505,28 +573,35 @@ def steady_state_covariance(r_var: np.ndarray, q: np.ndarray) -> tuple[np.ndarra
 class KalmanResult:
     """Output of :func:`kalman_filter`, with what :func:`rts_smooth` needs.
 
-    Attributes (``F`` frames, ``K`` segments):
-        quats: ``[F, K, 4]`` filtered orientations ``q̂_t`` (continuous signs; may be a non-contiguous view).
+    Attributes (``F`` frames, ``K`` segments; the quaternion arrays are views of
+    component-first buffers, not C-contiguous):
+        quats: ``[F, K, 4]`` filtered orientations ``q̂_t`` (continuous signs).
         omega: ``[F, K, 3]`` filtered angular velocity ``ω̂_t``, rad/s, body frame.
-        quats_pred: ``[F, K, 4]`` predicted nominal ``q̂⁻_t = q̂_t−1 ⊗ Exp(ω̂_t−1 Δt)`` (before the update at t).
+        quats_pred: ``[F, K, 4]`` predicted nominal ``q̂⁻_t = q̂_t−1 ⊗ Exp(ω̂_t−1 Δt)`` (before the
+            update at t), or None when the filter ran with ``store_pred=False``.
         P_pred, P: predicted and filtered covariances ``(p00, p01, p11)``, each ``[T, K, 3]`` with
             ``T ≤ F``: when R is constant and no frame is missing the recursion reaches its fixed
-            point after ``T`` frames and row ``T − 1`` holds for every later frame (see :meth:`cov_rows`).
+            point after ``T`` frames and row ``T − 1`` holds for every later frame (:meth:`cov_rows`).
             Per-frame units: p00 rad², p01 rad²/frame, p11 (rad/frame)² (divide by Δt, Δt² for SI).
-        gains: ``(k0, k1)`` Kalman gains ``[T, K, 3]``, zero on frames without a measurement.
+        gains: ``(k0, k1)`` Kalman gains ``[T, K, 3]`` (per-frame units), zero on frames without a measurement.
         valid: ``[F, K]`` frames that had a measurement.
         dt, q_scale: the settings used.
+        stats: how the blocked recursion ran (blocks, warmup, passes, reruns).
+        buffers: the contiguous component buffers ``([4, N, K], [4, N, K], [3, N, K])`` behind
+            quats, quats_pred and omega (N ≥ F), or None.
     """
 
     quats: np.ndarray
     omega: np.ndarray
-    quats_pred: np.ndarray
+    quats_pred: np.ndarray | None
     P_pred: tuple
     P: tuple
     gains: tuple
     valid: np.ndarray
     dt: float
     q_scale: float
+    stats: dict
+    buffers: tuple | None = None
 
     @property
     def n_frames(self) -> int:
@@ -535,6 +610,9 @@ class KalmanResult:
     def cov_rows(self, frames: np.ndarray) -> np.ndarray:
         """Row of the covariance arrays that holds for each frame index."""
         return np.minimum(np.asarray(frames), self.P[0].shape[0] - 1)
+
+
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def _sanitize(z: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -547,13 +625,8 @@ def _sanitize(z: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.n
     if valid is not None:
         ok &= valid
     if not ok.all():
-        z = np.where(ok[..., None], z, np.array([1.0, 0.0, 0.0, 0.0]))
+        z = np.where(ok[..., None], z, _IDENTITY)
     return z, ok
-
-
-def _gather_c(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Rows ``rows [B]`` of ``a [F, K, C]`` as contiguous components ``[C, B, K]``."""
-    return np.ascontiguousarray(np.moveaxis(a.take(rows, axis=0), -1, 0))
 
 
 def _kf_step(q: tuple, v: tuple, y: tuple, k0, k1) -> tuple[tuple, tuple, tuple]:
@@ -574,12 +647,20 @@ def _state_dist(a: State, b: State) -> np.ndarray:
 
 def _prepare_r(params: FilterParams, K: int, F: int, r_var_t: np.ndarray | None) -> np.ndarray:
     if r_var_t is None:
-        r = np.broadcast_to(params.r_var, (K, 3)).astype(float)
-    else:
-        r = np.broadcast_to(np.asarray(r_var_t, dtype=float), (F, K, 3))
-        if not np.all(np.isfinite(r)) or np.any(r <= 0):
-            raise ValueError("r_var_t must be finite and positive")
+        return np.ascontiguousarray(np.broadcast_to(params.r_var, (K, 3)), dtype=float)
+    r = np.broadcast_to(np.asarray(r_var_t, dtype=float), (F, K, 3))
+    if not np.all(np.isfinite(r)) or np.any(r <= 0):
+        raise ValueError("r_var_t must be finite and positive")
     return r
+
+
+def _valid_fk(valid: np.ndarray | None, F: int, K: int) -> np.ndarray | None:
+    if valid is None:
+        return None
+    valid = np.asarray(valid, bool)
+    if valid.ndim == 1:
+        valid = valid[:, None]
+    return np.broadcast_to(valid, (F, K))
 
 
 def kalman_filter(
@@ -590,6 +671,7 @@ def kalman_filter(
     r_var_t: np.ndarray | None = None,
     valid: np.ndarray | None = None,
     n_blocks: int | None = None,
+    store_pred: bool = True,
 ) -> KalmanResult:
     """Causal error-state Kalman filter over a take.
 
@@ -599,62 +681,72 @@ def kalman_filter(
         dt: frame period, s.
         q_scale: multiplies Q (larger follows the measurement more closely).
         r_var_t: ``[F, K, 3]`` time-varying measurement variance (rad²) replacing ``params.r_var``.
-        valid: ``[F, K]`` (or ``[F]``) False where a measurement is missing: predict only.
+        valid: ``[F, K]`` or ``[F]``, False where a measurement is missing: predict only.
         n_blocks: force the number of parallel blocks (1 = the plain sequential loop; for tests).
+        store_pred: keep the predicted nominal states (``quats_pred``), which :func:`rts_smooth`
+            needs; False saves memory and time when only the causal output is wanted.
 
     Frames before a segment's first measurement keep the prior (identity).
     """
     z = np.asarray(z, dtype=float)
-    if z.ndim != 3 or z.shape[-1] != 4:
-        raise ValueError(f"z must be [frames, K, 4], got {z.shape}")
+    if z.ndim != 3 or z.shape[-1] != 4 or z.shape[0] == 0:
+        raise ValueError(f"z must be [frames ≥ 1, K, 4], got {z.shape}")
     F, K = z.shape[:2]
-    if valid is not None:
-        valid = np.asarray(valid, bool)
-        valid = np.broadcast_to(valid[:, None] if valid.ndim == 1 else valid, (F, K))
-    zin, ok = _sanitize(z, valid)
+    zin, ok = _sanitize(z, _valid_fk(valid, F, K))
     r = _prepare_r(params, K, F, r_var_t)
-    qn = tuple(np.broadcast_to(a, (K, 3)) for a in process_noise(params, dt, q_scale))
+    qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (K, 3))) for a in process_noise(params, dt, q_scale))
     all_ok = bool(ok.all())
-    g = None if all_ok else ok.astype(float)
-    P_pred, P, k0, k1 = _covariances(r, g, qn, dt, K, F)
+    P_pred, P, k0, k1 = covariances(r, None if all_ok else ok.astype(float), qn, dt, F)
     T = k0.shape[0]
-    k0c, k1c = np.ascontiguousarray(np.moveaxis(k0, -1, 0)), np.ascontiguousarray(np.moveaxis(k1, -1, 0))
-    k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]
+    if r.ndim == 2 and all_ok:
+        radius = closed_loop_radius(*steady_state_gains(r, qn[2]))
+    else:
+        radius = closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0))
+    plan = plan_blocks(F, warmup_frames(float(radius.max())), n_blocks)
+    n_pad = plan.n_pad
+    yc = padded_components(zin, n_pad, _IDENTITY)
+    if T == F:  # time-varying gains, read per frame (zero in the padding)
+        k0c, k1c = padded_components(k0, n_pad, (0, 0, 0)), padded_components(k1, n_pad, (0, 0, 0))
+        T = n_pad + 1
+    else:
+        k0c, k1c = np.ascontiguousarray(np.moveaxis(k0, -1, 0)), np.ascontiguousarray(np.moveaxis(k1, -1, 0))
+        k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]
+    outq = np.empty((4, n_pad, K))
+    outp = np.empty((4, n_pad, K)) if store_pred else None
+    outv = np.empty((3, n_pad, K))
 
-    rr = r if r.ndim == 2 else r.mean(axis=0)
-    ks = steady_state_gains(rr, qn[2]) if (all_ok and r.ndim == 2) else (k0.mean(axis=0), k1.mean(axis=0))
-    plan = plan_blocks(F, warmup_frames(float(closed_loop_radius(*ks).max())), n_blocks)
-    outq = np.empty((plan.n_pad, K, 4))
-    outp = np.empty((plan.n_pad, K, 4))
-    outv = np.empty((plan.n_pad, K, 3))
-    last = F - 1
-
-    def step(s: State, idx: np.ndarray) -> State:
-        y = _gather_c(zin, np.minimum(idx, last))
+    def step(s: State, idx: np.ndarray, wr) -> State:
+        y = np.take(yc, idx, axis=1)
         if idx[0] >= T - 1:
             g0, g1 = k0_ss, k1_ss
         else:
             gi = np.minimum(idx, T - 1)
-            g0, g1 = k0c[:, gi], k1c[:, gi]
+            g0, g1 = np.take(k0c, gi, axis=1), np.take(k1c, gi, axis=1)
         qn_, vn, qp = _kf_step(s[:4], s[4:], y, g0, g1)
-        outq[idx] = np.stack(qn_, axis=-1)
-        outp[idx] = np.stack(qp, axis=-1)
-        outv[idx] = np.stack(vn, axis=-1)
+        for c in range(4):
+            outq[c, wr] = qn_[c]
+        if store_pred:
+            for c in range(4):
+                outp[c, wr] = qp[c]
+        for c in range(3):
+            outv[c, wr] = vn[c]
         return qn_ + vn
 
     def guess(idx: np.ndarray) -> State:
-        y = _gather_c(zin, idx)
+        y = np.take(yc, idx, axis=1)
         zero = np.zeros_like(y[0])
         return (y[0], y[1], y[2], y[3], zero, zero, zero)
 
     one, zero = np.ones((1, K)), np.zeros((1, K))
     info = run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, _state_dist)
-    signs = block_signs(plan, info["start"][:4], info["end"][:4])
-    apply_block_signs(plan, signs, outq, outp)
+    apply_block_signs(plan, block_signs(plan, info["start"][:4], info["end"][:4]), *((outq, outp) if store_pred else (outq,)))
     outv /= dt
+    stats = {k: info[k] for k in ("blocks", "warmup", "passes", "reruns")}
     return KalmanResult(
-        quats=outq[:F], omega=outv[:F], quats_pred=outp[:F],
-        P_pred=P_pred, P=P, gains=(k0, k1), valid=ok, dt=float(dt), q_scale=float(q_scale),
+        quats=np.moveaxis(outq[:, :F], 0, -1), omega=np.moveaxis(outv[:, :F], 0, -1),
+        quats_pred=np.moveaxis(outp[:, :F], 0, -1) if store_pred else None,
+        P_pred=P_pred, P=P, gains=(k0, k1), valid=ok, dt=float(dt), q_scale=float(q_scale), stats=stats,
+        buffers=(outq, outp, outv),
     )
 
 
@@ -663,7 +755,7 @@ def _rts_gains(P: tuple, P_pred: tuple) -> tuple[np.ndarray, ...]:
     p00, p01, p11 = P
     n00, n01, n11 = (np.concatenate((a[1:], a[-1:]), axis=0) for a in P_pred)
     inv = 1.0 / (n00 * n11 - n01 * n01)
-    a, b = p00 + p01, p01 + p11  # first column of P Fᵀ (second column is p01, p11)
+    a, b = p00 + p01, p01 + p11  # first column of P Fᵀ (the second is p01, p11)
     return ((a * n11 - p01 * n01) * inv, (p01 * n00 - a * n01) * inv,
             (b * n11 - p11 * n01) * inv, (p11 * n00 - b * n01) * inv)
 
@@ -681,17 +773,22 @@ def rts_smooth(
     prediction made from t, ``Δ = [Log(q̂⁻_t+1⁻¹ ⊗ q^s_t+1), ω^s_t+1 − ω̂_t]``, is carried back by
     ``C_t = P_t Fᵀ (P⁻_t+1)⁻¹`` and folded into the filtered nominal: ``q^s_t = q̂_t ⊗ Exp((CΔ)_θ)``,
     ``ω^s_t = ω̂_t + (CΔ)_ω``. ``params``, ``dt``, ``q_scale`` are optional: the covariances
-    stored in ``result`` are used; when given they must match the filter run.
+    stored in ``result`` are used; when given, ``dt`` and ``q_scale`` must match the filter run.
     """
     if dt is not None and abs(dt - result.dt) > 1e-12 * result.dt:
         raise ValueError(f"rts_smooth: dt {dt} differs from the filter's {result.dt}")
     if q_scale is not None and abs(q_scale - result.q_scale) > 1e-12 * result.q_scale:
         raise ValueError(f"rts_smooth: q_scale {q_scale} differs from the filter's {result.q_scale}")
+    if result.quats_pred is None:
+        raise ValueError("rts_smooth needs the predicted states: run kalman_filter with store_pred=True")
     F, K = result.quats.shape[:2]
-    qf, qp, om = result.quats, result.quats_pred, result.omega
+    if result.buffers is not None:
+        qfc, qpc, omc = result.buffers  # np.take copies non-contiguous arrays whole: use the buffers
+    else:
+        qfc, qpc, omc = (np.ascontiguousarray(np.moveaxis(a, -1, 0)) for a in (result.quats, result.quats_pred, result.omega))
     dt_ = result.dt
     out = np.empty((F, K, 4))
-    out[F - 1] = qf[F - 1]
+    out[F - 1] = result.quats[F - 1]
     if F == 1:
         return out
     C = [np.ascontiguousarray(np.moveaxis(c, -1, 0)) for c in _rts_gains(result.P, result.P_pred)]
@@ -699,36 +796,38 @@ def rts_smooth(
     C_ss = [c[:, T - 1][:, None, :] for c in C]
     k0, k1 = result.gains
     plan = plan_blocks(F - 1, warmup_frames(float(closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0)).max())), n_blocks)
-    outs = np.empty((plan.n_pad, K, 4))
+    outs = np.empty((4, plan.n_pad, K))
     top = F - 2
 
-    def step(s: State, idx: np.ndarray) -> State:
-        t = np.maximum(top - idx, 0)
+    def step(s: State, idx: np.ndarray, wr) -> State:
+        t = top - idx
+        np.maximum(t, 0, out=t)
         if top - idx[-1] >= T - 1:
             c00, c01, c10, c11 = C_ss
         else:
             ci = np.minimum(t, T - 1)
-            c00, c01, c10, c11 = (c[:, ci] for c in C)
-        a = _gather_c(qp, t + 1)
+            c00, c01, c10, c11 = (np.take(c, ci, axis=1) for c in C)
+        a = np.take(qpc, t + 1, axis=1)
         dth = qlog_c(*qconjmul_c((a[0], a[1], a[2], a[3]), s[:4]))
-        v = _gather_c(om, t)
+        v = np.take(omc, t, axis=1)
         v *= dt_
         dv = (s[4] - v[0], s[5] - v[1], s[6] - v[2])
         e = qexp_c(*(c00[i] * dth[i] + c01[i] * dv[i] for i in range(3)))
-        b = _gather_c(qf, t)
+        b = np.take(qfc, t, axis=1)
         qs = qmul_c((b[0], b[1], b[2], b[3]), e)
-        outs[idx] = np.stack(qs, axis=-1)
+        for c in range(4):
+            outs[c, wr] = qs[c]
         return qs + tuple(v[i] + c10[i] * dth[i] + c11[i] * dv[i] for i in range(3))
 
     def guess(idx: np.ndarray) -> State:
         t = np.maximum(F - 1 - idx, 0)
-        a, v = _gather_c(qf, t), _gather_c(om, t)
+        a, v = np.take(qfc, t, axis=1), np.take(omc, t, axis=1)
         v *= dt_
         return (a[0], a[1], a[2], a[3], v[0], v[1], v[2])
 
-    init = tuple(qf[None, F - 1, :, i] for i in range(4)) + tuple(om[None, F - 1, :, i] * dt_ for i in range(3))
+    init = tuple(qfc[i, F - 1][None] for i in range(4)) + tuple(omc[i, F - 1][None] * dt_ for i in range(3))
     run_blocked(plan, step, init, guess, _state_dist)
-    out[: F - 1] = outs[F - 2 :: -1]
+    out[: F - 1] = np.moveaxis(outs[:, F - 2 :: -1], 0, -1)
     return out
 
 
@@ -744,8 +843,8 @@ class KalmanStep:
         self.dt = float(dt)
         self.q_scale = float(q_scale)
         self.K = int(np.asarray(params.r_var).shape[0])
-        self.qn = tuple(np.broadcast_to(a, (self.K, 3)) for a in process_noise(params, dt, q_scale))
-        self.r = np.broadcast_to(params.r_var, (self.K, 3)).astype(float)
+        self.qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (self.K, 3))) for a in process_noise(params, dt, q_scale))
+        self.r = _prepare_r(params, self.K, 1, None)
         self.reset()
 
     def reset(self) -> None:
@@ -767,14 +866,15 @@ class KalmanStep:
         return np.stack([c[0] for c in self.v], axis=-1) / self.dt
 
     def step(self, z: np.ndarray, r_var: np.ndarray | None = None, ok: bool | np.ndarray = True) -> np.ndarray:
-        """Filter one sample ``z [K, 4]``; ``ok`` False (or per segment ``[K]``) = predict only."""
-        valid = None if (ok is True) else np.broadcast_to(np.asarray(ok, bool), (self.K,))[None]
+        """Filter one sample ``z [K, 4]``; ``ok`` False (or False per segment, ``[K]``) = predict only."""
+        valid = None if ok is True else np.broadcast_to(np.asarray(ok, bool), (self.K,))[None]
         zin, okc = _sanitize(np.asarray(z, dtype=float)[None], valid)
         g = 1.0 if bool(okc.all()) else okc[0].astype(float)[:, None]
         r = self.r if r_var is None else np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3))
         out = _cov_step(*self.P, *self.qn, r, g)
         self.P = out[3:6]
-        k0, k1 = np.moveaxis(out[6], -1, 0)[:, None, :], np.moveaxis(out[7], -1, 0)[:, None, :]
-        self.q, self.v, _ = _kf_step(self.q, self.v, tuple(_gather_c(zin, np.zeros(1, int))), k0, k1)
+        k0, k1 = out[6].T[:, None, :], out[7].T[:, None, :]
+        y = tuple(zin[..., c] for c in range(4))
+        self.q, self.v, _ = _kf_step(self.q, self.v, y, k0, k1)
         self.n += 1
         return np.stack([c[0] for c in self.q], axis=-1)
