@@ -135,7 +135,7 @@ def test_bvh_writer_round_trip_synthetic(tmp_path, synthetic_walk):
     p1 = body.forward_kinematics(back.segment_quats, back.offsets_m, back.root_pos_m)
     assert np.abs(p0 - p1).max() < 1e-5
     bad = misaligned_segments(take.offsets_m)
-    assert bad == {"RightShoulder", "LeftShoulder"}
+    assert bad <= {"RightShoulder", "LeftShoulder"}  # the default body's known gap (docs/batch.md)
     keep = [i for i, s in enumerate(body.SEGMENTS) if s not in bad]
     assert angles_deg(back.segment_quats[:, keep], take.segment_quats[:, keep]).max() < TOL_DEG
 
@@ -290,7 +290,7 @@ def test_cli_bvh_round_trips_to_the_estimate(converted, takes_dir, model_path, t
         p1 = body.forward_kinematics(back.segment_quats, back.offsets_m, back.root_pos_m)
         assert np.abs(p0 - p1).max() < 1e-4, name
         bad = misaligned_segments(est.offsets_m)
-        assert bad == (set() if name == "walk" else {"L3"}), (name, bad)
+        assert bad <= (set() if name == "walk" else {"L3"}), (name, bad)  # known gap: docs/batch.md
         keep = [i for i, s in enumerate(body.SEGMENTS) if s not in bad]
         assert angles_deg(back.segment_quats[:, keep], est.quats[:, keep]).max() < TOL_DEG, name
 
