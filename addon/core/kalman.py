@@ -615,7 +615,7 @@ class KalmanResult:
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
-def _sanitize(z: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def sanitize(z: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """``(z, ok [F, K])`` for measurements ``[F, K, 4]``: rows that are non-finite, (near) zero or
     marked invalid become the identity (a copy is made only then). Rows are not normalised:
     the filter sees a measurement only through ``Log(q̂⁻⁻¹ ⊗ z)``, which ignores its norm.
@@ -692,7 +692,7 @@ def kalman_filter(
     if z.ndim != 3 or z.shape[-1] != 4 or z.shape[0] == 0:
         raise ValueError(f"z must be [frames ≥ 1, K, 4], got {z.shape}")
     F, K = z.shape[:2]
-    zin, ok = _sanitize(z, _valid_fk(valid, F, K))
+    zin, ok = sanitize(z, _valid_fk(valid, F, K))
     r = _prepare_r(params, K, F, r_var_t)
     qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (K, 3))) for a in process_noise(params, dt, q_scale))
     all_ok = bool(ok.all())
@@ -868,7 +868,7 @@ class KalmanStep:
     def step(self, z: np.ndarray, r_var: np.ndarray | None = None, ok: bool | np.ndarray = True) -> np.ndarray:
         """Filter one sample ``z [K, 4]``; ``ok`` False (or False per segment, ``[K]``) = predict only."""
         valid = None if ok is True else np.broadcast_to(np.asarray(ok, bool), (self.K,))[None]
-        zin, okc = _sanitize(np.asarray(z, dtype=float)[None], valid)
+        zin, okc = sanitize(np.asarray(z, dtype=float)[None], valid)
         g = 1.0 if bool(okc.all()) else okc[0].astype(float)[:, None]
         r = self.r if r_var is None else np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3))
         out = _cov_step(*self.P, *self.qn, r, g)
