@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .types import DecodeStats, Packet, SeqTracker, Unwrap, quat_ok
+from .types import DecodeStats, Packet, SeqTracker, Unwrap
 
 TALKER = b"SPQ"
 N_SENSORS = 5
+#: A quaternion whose norm is further than this from 1 is out of range.
+QUAT_TOLERANCE = 0.05
 #: A line longer than this without a newline is garbage.
 MAX_LINE = 1024
 
@@ -107,20 +109,20 @@ class LineDecoder:
             return None
         try:
             seq, t_us = int(f[1]), int(f[2])
-            ids = [int(x) for x in f[3::5]]
-            vals = np.array([float(x) for i, x in enumerate(f[3:]) if i % 5], dtype=float).reshape(-1, 4)
-        except ValueError:
+            cells = np.array(f[3:], dtype=bytes).reshape(-1, 5)
+            ids = cells[:, 0].astype(np.int64)
+            vals = cells[:, 1:].astype(float)
+        except (ValueError, OverflowError):
             self.stats.damaged += 1
             return None
-        if not (0 <= seq <= 0xFFFF and 0 <= t_us <= 0xFFFFFFFF) or len(set(ids)) != len(ids) \
-                or any(not 0 <= i < N_SENSORS for i in ids):
+        if not (0 <= seq <= 0xFFFF and 0 <= t_us <= 0xFFFFFFFF) or len(np.unique(ids)) != len(ids) \
+                or ((ids < 0) | (ids >= N_SENSORS)).any():
             self.stats.damaged += 1
             return None
-        keep = [k for k in range(len(ids)) if quat_ok(vals[k])]
-        self.stats.damaged += len(ids) - len(keep)
+        with np.errstate(over="ignore", invalid="ignore"):
+            norm = np.sqrt(np.einsum("ij,ij->i", vals, vals))
+            keep = np.isfinite(norm) & (np.abs(norm - 1.0) <= QUAT_TOLERANCE)
+        self.stats.damaged += int(len(ids) - keep.sum())
         self.stats.packets += 1
         self.stats.dropped += self._seq.update(seq)
-        q = vals[keep]
-        if len(keep):
-            q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        return Packet(seq, self._time(t_us) / 1e6, np.array([ids[k] for k in keep], dtype=int), q, host_time)
+        return Packet(seq, self._time(t_us) / 1e6, ids[keep].astype(int), vals[keep] / norm[keep, None], host_time)

@@ -1,6 +1,7 @@
 """Small value types shared by the live decoders, the assembler and the session."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -85,8 +86,8 @@ class SeqTracker:
         return gap
 
 
-def quat_ok(q: np.ndarray, tolerance: float = 0.05) -> bool:
-    """A finite quaternion whose norm is within ``tolerance`` of 1."""
-    if not np.isfinite(q).all():
-        return False
-    return abs(float(np.sqrt(np.dot(q, q))) - 1.0) <= tolerance
+def quat_ok(q, tolerance: float = 0.05) -> bool:
+    """A finite quaternion (any 4-sequence) whose norm is within ``tolerance`` of 1."""
+    w, x, y, z = (float(v) for v in q)
+    n2 = w * w + x * x + y * y + z * z
+    return math.isfinite(n2) and abs(math.sqrt(n2) - 1.0) <= tolerance

@@ -57,6 +57,7 @@ TO_ENU = {ENU: np.array([1.0, 0.0, 0.0, 0.0]), NED: np.array([0.0, _S2, _S2, 0.0
 #: SampleTimeFine runs at 10 kHz and wraps at 2³² (MTi-1/600) or daily (MTi-10/100).
 STF_HZ = 10_000
 STF_DAY = 864_000_000
+_PORT_SENSOR = np.array([-1])  # Xbus packets belong to their port's segment
 
 
 def checksum(body: bytes) -> int:
@@ -100,6 +101,18 @@ def decode_values(xdi: int, data: bytes) -> np.ndarray | None:
     if prec == FP1220:
         return fp1220(data)
     return fp1632(data)
+
+
+def _four_values(prec: int, data: bytes) -> tuple[float, ...]:
+    """The 4 values of a Quaternion item (struct: the hot path of live decoding)."""
+    if prec == FLOAT32:
+        return struct.unpack(">4f", data)
+    if prec == FLOAT64:
+        return struct.unpack(">4d", data)
+    if prec == FP1220:
+        return tuple(v / 1048576.0 for v in struct.unpack(">4i", data))
+    a = struct.unpack(">IhIhIhIh", data)
+    return tuple(((a[i + 1] << 32) | a[i]) / 4294967296.0 for i in (0, 2, 4, 6))
 
 
 def encode_values(xdi: int, values) -> bytes:
@@ -195,7 +208,7 @@ def parse_mtdata2(payload: bytes) -> MTData2 | None:
             coord = xdi & 0xC
             if coord not in TO_ENU or len(data) != 4 * VALUE_SIZE[xdi & 0x3]:
                 return None
-            out.quat = to_enu(decode_values(xdi, data), coord)
+            out.quat = to_enu(np.array(_four_values(xdi & 0x3, data)), coord)
         elif xdi == XDI_STATUS_WORD and len(data) == 4:
             out.status_word = struct.unpack(">I", data)[0]
     return out
@@ -323,4 +336,5 @@ class XbusDecoder:
             self.stats.damaged += 1
             return None
         self.stats.packets += 1
-        return Packet(m.packet_counter, t, np.array([-1]), (m.quat / np.linalg.norm(m.quat))[None], host_time)
+        q = m.quat
+        return Packet(m.packet_counter, t, _PORT_SENSOR, (q / math.sqrt(float(q @ q)))[None], host_time)
