@@ -112,7 +112,7 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
             return self.invoke_popup(context)
         return ImportHelper.invoke(self, context, event)
 
-    def options(self, context) -> importer.ImportOptions:
+    def import_options(self, context) -> importer.ImportOptions:
         reuse = context.active_object if self.target == "REUSE" else None
         if reuse is not None and reuse.sparsepose.role == armature.ROLE_REFERENCE:
             reuse = reuse.sparsepose.estimate
@@ -129,7 +129,7 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
         if not self.filepath:
             self.report({"ERROR"}, "No file given")
             return {"CANCELLED"}
-        opts = self.options(context)
+        opts = self.import_options(context)
         if self.target == "REUSE" and not armature.is_sparsepose_armature(opts.reuse):
             self.report({"ERROR"}, "Reuse selected: the active object is not a SparsePose armature")
             return {"CANCELLED"}
