@@ -2,7 +2,7 @@
 """Virtual IMUs on pseudo-terminals: play a take's sensors as Xsens Xbus or the SparsePose line protocol.
 
     .venv/bin/python scripts/imu_simulator.py TAKE --protocol xbus|line [--rate HZ] [--garbage FRACTION]
-        [--drop FRACTION] [--unplug-after S] [--unplug-for S] [--once]
+        [--drop FRACTION] [--unplug-after S] [--unplug-for S] [--noise] [--once]
 
 TAKE: any file the readers accept (BVH, ASF/AMC, MVNX, sensor CSV, DeepMimic; virtual sensors from the
 full-body reference), a live journal CSV, or ``synthetic`` (a generated walk). Plays in real time
@@ -44,9 +44,18 @@ def load_take(name: str) -> Take:
     return read_take(path)
 
 
-def sensor_stream(take: Take, rate_hz: float):
-    """Sensor orientations ``[F, 5, 4]`` at ``rate_hz`` (slerp from the take's own times)."""
-    return resample(take, rate_hz).sensors()[0]
+def sensor_stream(take: Take, rate_hz: float, noise: bool = False, seed: int = 0):
+    """Sensor orientations ``[F, 5, 4]`` at ``rate_hz`` (slerp from the take's own times).
+
+    A full-body take gives virtual sensors (``sensors.virtual_sensors``; with ``noise`` the default
+    noise model: misalignment, white noise, heading drift); a sensor recording its own sensors.
+    """
+    take = resample(take, rate_hz)
+    if take.segment_quats is not None:
+        from addon.core.sensors import NoiseModel, virtual_sensors
+
+        return virtual_sensors(take, NoiseModel() if noise else None, seed)[0]
+    return take.sensors()[0]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,13 +70,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--unplug-sensor", default="LeftForeArm")
     p.add_argument("--xbus-format", choices=tuple(PRECISION), default="float32")
     p.add_argument("--xbus-coord", choices=tuple(COORD), default="enu")
+    p.add_argument("--noise", action="store_true", help="virtual sensors with the default IMU noise model")
     p.add_argument("--once", action="store_true", help="play the take once, then exit")
     p.add_argument("--link-dir", type=Path, default=None, help="where the stable port links go (default: a temp dir)")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     try:
         take = load_take(a.take)
-        q = sensor_stream(take, a.rate)
+        q = sensor_stream(take, a.rate, a.noise, a.seed)
     except Exception as exc:  # noqa: BLE001 - a bad take is reported, not traced
         print(f"imu_simulator: {exc}", file=sys.stderr)
         return 2

@@ -11,6 +11,7 @@ device time), runs the pipeline (RTS by default) and bakes it as a new armature 
 """
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import bpy
@@ -23,6 +24,7 @@ from . import armature, bake, preferences
 
 LIVE_NAME = "SparsePose_Live"
 TIMER_S = 1.0 / 60.0
+REDRAW_S = 0.25
 SEGMENT_ITEMS = [(s, s, f"This port's MTi is on the {s}") for s in body.SENSORS] + [
     ("NONE", "(unused)", "Do not open this port")]
 PROTOCOL_ITEMS = (
@@ -113,6 +115,11 @@ def tick():
 
 
 def _redraw_panels() -> None:
+    """Tag the sidebars for a redraw (status rows), at most every :data:`REDRAW_S`."""
+    now = time.monotonic()
+    if now - _state.get("redrawn", 0.0) < REDRAW_S:
+        return
+    _state["redrawn"] = now
     wm = getattr(bpy.context, "window_manager", None)
     for win in getattr(wm, "windows", []):
         for area in win.screen.areas:

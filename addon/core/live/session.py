@@ -90,13 +90,15 @@ class LiveSession:
     ports: one :class:`PortConfig` per port (Xbus: one per sensor with its ``segment``; line
     protocol: a single port). estimator: an :class:`Estimator` (default: :func:`make_estimator`
     with ``model``/``mode``/``strength``, falling back to sensor segments only). queue_size: results
-    kept for :meth:`drain` (oldest dropped). opener: replaces pyserial (tests).
+    kept for :meth:`drain` (oldest dropped). opener: replaces pyserial (tests). pelvis: False for a rig
+    without a pelvis sensor (the pelvis is then held at identity and the take is pelvis-relative);
+    None: Xbus decides by the ports' segments, the line protocol assumes one.
     """
 
     def __init__(self, ports: Sequence[PortConfig], *, estimator: Estimator | None = None, model=None,
                  mode: str = "kalman", strength: float | None = None, queue_size: int = 4,
                  opener: Callable | None = None, timeout_s: float = 0.1, retry_s: float = 1.0,
-                 no_frame_s: float = 2.0):
+                 no_frame_s: float = 2.0, pelvis: bool | None = None):
         ports = list(ports)
         if not ports:
             raise ValueError("no port given (expected one port per sensor for Xbus, or one for the line protocol)")
@@ -119,7 +121,9 @@ class LiveSession:
                 self._sensor_of_port.append(body.SENSORS.index(p.segment))
         self.ports = ports
         self.rate_hz = max(p.rate_hz for p in ports)
-        self.has_pelvis = self.protocol == "line" or "Pelvis" in {p.segment for p in ports}
+        if pelvis is None:  # Xbus: is there a Pelvis port; line protocol: assume the rig has one
+            pelvis = self.protocol == "line" or "Pelvis" in {p.segment for p in ports}
+        self.has_pelvis = bool(pelvis)
         self._opener = opener
         self._retry_s = retry_s
         self._no_frame_s = no_frame_s
