@@ -1,0 +1,190 @@
+"""Evaluation metrics, exactly as method.md §5 defines them (implemented once, here).
+
+Positions come from :func:`body.forward_kinematics` with the reference take's own offsets and
+the reference pelvis position as root; the estimate's pelvis orientation is the pelvis
+sensor's (the caller passes global estimated orientations whose pelvis row is the sensor's),
+so the metrics measure the body pose, not the root. Orientations are global ``[F, 23, 4]``.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from . import body
+from . import rotations as rot
+
+#: Segment origins that count as joints for MPJPE: every segment but the root (pelvis).
+MPJPE_SEGMENTS = np.arange(1, body.N_SEGMENTS)
+LAG_SEARCH_FRAMES = 30
+_HIPS = np.array([body.INDEX["LeftUpperLeg"], body.INDEX["RightUpperLeg"]])
+_ANKLES = np.array([body.INDEX["LeftFoot"], body.INDEX["RightFoot"]])
+SCORE_KEYS = ("knee_error_m", "mpjpe_m", "sip_deg", "angle_deg", "jitter_knee_world", "jitter_knee_pelvis", "lag_frames")
+
+
+def positions(quats: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray) -> np.ndarray:
+    """Segment origins ``[F, 23, 3]`` (m) from global orientations ``[F, 23, 4]``, offsets ``[23, 3]``, root ``[F, 3]``."""
+    return body.forward_kinematics(quats, offsets, root_pos)
+
+
+def knee_error_per_frame(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray) -> np.ndarray:
+    """``[F, 2]`` distance (m) of the estimated to the reference knee (lower-leg origin), left then right."""
+    pe = positions(est, offsets, root_pos)[:, body.KNEES]
+    pr = positions(ref, offsets, root_pos)[:, body.KNEES]
+    return np.linalg.norm(pe - pr, axis=-1)
+
+
+def _mpjpe_pos(pe: np.ndarray, pr: np.ndarray) -> float:
+    return float(np.linalg.norm(pe[:, MPJPE_SEGMENTS] - pr[:, MPJPE_SEGMENTS], axis=-1).mean())
+
+
+def mpjpe(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray) -> float:
+    """Mean over frames and the 22 non-root segment origins of the position error, m."""
+    return _mpjpe_pos(positions(est, offsets, root_pos), positions(ref, offsets, root_pos))
+
+
+def sip_deg(est: np.ndarray, ref: np.ndarray) -> float:
+    """SIP angle error, deg: mean global rotation angle ``2·acos(min(1, |⟨a, b⟩|))`` over frames and
+    LeftUpperArm, RightUpperArm, LeftUpperLeg, RightUpperLeg."""
+    i = body.SIP_SEGMENTS
+    return float(np.degrees(rot.angle_between(np.asarray(est)[:, i], np.asarray(ref)[:, i])).mean())
+
+
+def angle_deg(est: np.ndarray, ref: np.ndarray) -> float:
+    """Mean global rotation angle error over frames and all 23 segments, deg."""
+    return float(np.degrees(rot.angle_between(est, ref)).mean())
+
+
+def jitter(pos: np.ndarray, fps: float) -> float:
+    """Mean over frames and points of ``‖p[t+1] − 3p[t] + 3p[t−1] − p[t−2]‖ · fps³`` (m/s³).
+
+    ``pos`` is ``[F, K, 3]`` (or ``[F, 3]``); NaN for fewer than 4 frames.
+    """
+    p = np.asarray(pos, dtype=float)
+    if p.ndim == 2:
+        p = p[:, None]
+    if p.shape[0] < 4:
+        return float("nan")
+    d3 = p[3:] - 3.0 * p[2:-1] + 3.0 * p[1:-2] - p[:-3]
+    return float(np.linalg.norm(d3, axis=-1).mean() * fps**3)
+
+
+def knees_in_pelvis_frame(pos: np.ndarray, pelvis_quats: np.ndarray) -> np.ndarray:
+    """Knee positions ``[F, 2, 3]`` in the pelvis frame: ``R_pelvisᵀ (p_knee − p_pelvis)``."""
+    rel = pos[:, body.KNEES] - pos[:, :1]
+    return rot.rotate(rot.conjugate(np.asarray(pelvis_quats))[:, None], rel)
+
+
+def _jitters(quats: np.ndarray, pos: np.ndarray, fps: float) -> dict:
+    return {
+        "jitter_knee_world": jitter(pos[:, body.KNEES], fps),
+        "jitter_knee_pelvis": jitter(knees_in_pelvis_frame(pos, np.asarray(quats)[:, 0]), fps),
+    }
+
+
+def jitter_knee_world(quats: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float) -> float:
+    """Jitter of both knees in the world frame (root-aligned), m/s³."""
+    return jitter(positions(quats, offsets, root_pos)[:, body.KNEES], fps)
+
+
+def jitter_knee_pelvis(quats: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float) -> float:
+    """Jitter of both knees in the pelvis frame (the pelvis motion removed), m/s³."""
+    return jitter(knees_in_pelvis_frame(positions(quats, offsets, root_pos), np.asarray(quats)[:, 0]), fps)
+
+
+def knee_angles(pos: np.ndarray) -> np.ndarray:
+    """``[F, 2]`` knee angle (rad), left then right: the angle between upper leg (hip→knee) and lower leg (knee→ankle)."""
+    thigh = pos[:, body.KNEES] - pos[:, _HIPS]
+    shank = pos[:, _ANKLES] - pos[:, body.KNEES]
+    c = np.sum(thigh * shank, axis=-1)
+    s = np.linalg.norm(np.cross(thigh, shank), axis=-1)
+    return np.arctan2(s, c)
+
+
+def signal_lag(est: np.ndarray, ref: np.ndarray, max_lag: int = LAG_SEARCH_FRAMES) -> np.ndarray:
+    """Per column of ``[F]`` or ``[F, n]`` signals, the shift ``s ∈ [−max_lag, max_lag]`` (frames)
+    maximising the correlation of ``est[t]`` with ``ref[t − s]`` (positive = the estimate lags).
+
+    Pearson correlation over the overlapping frames of each shift; columns without variation
+    give 0. The search shrinks for short takes so that every overlap keeps ≥ half the frames.
+    """
+    e = np.asarray(est, dtype=float)
+    r = np.asarray(ref, dtype=float)
+    one = e.ndim == 1
+    if one:
+        e, r = e[:, None], r[:, None]
+    F = e.shape[0]
+    m = int(min(max_lag, max(0, F // 2)))
+    best = np.full(e.shape[1], -np.inf)
+    lag = np.zeros(e.shape[1])
+    for s in sorted(range(-m, m + 1), key=abs):  # ties go to the smallest |shift|
+        a, b = (e[s:], r[: F - s]) if s >= 0 else (e[: F + s], r[-s:])
+        if a.shape[0] < 2:
+            continue
+        a = a - a.mean(axis=0)
+        b = b - b.mean(axis=0)
+        den = np.sqrt(np.sum(a * a, axis=0) * np.sum(b * b, axis=0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = np.where(den > 1e-300, np.sum(a * b, axis=0) / den, -np.inf)
+        better = c > best + 1e-12
+        best = np.where(better, c, best)
+        lag = np.where(better, float(s), lag)
+    return lag[0] if one else lag
+
+
+def lag_frames(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, max_lag: int = LAG_SEARCH_FRAMES) -> float:
+    """Lag (frames) of the estimated knee angle behind the reference, mean of both knees."""
+    ke = knee_angles(positions(est, offsets, root_pos))
+    kr = knee_angles(positions(ref, offsets, root_pos))
+    return float(np.mean(signal_lag(ke, kr, max_lag)))
+
+
+def score(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float) -> dict:
+    """All metrics of one take: ``knee_error_m, mpjpe_m, sip_deg, angle_deg, jitter_knee_world,
+    jitter_knee_pelvis, lag_frames`` (see the module docstring for the frame conventions)."""
+    est = np.asarray(est, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    if est.shape != ref.shape or est.ndim != 3 or est.shape[1:] != (body.N_SEGMENTS, 4):
+        raise ValueError(f"est and ref must both be [frames, 23, 4], got {est.shape} and {ref.shape}")
+    pe, pr = positions(est, offsets, root_pos), positions(ref, offsets, root_pos)
+    out = {
+        "knee_error_m": float(np.linalg.norm(pe[:, body.KNEES] - pr[:, body.KNEES], axis=-1).mean()),
+        "mpjpe_m": _mpjpe_pos(pe, pr),
+        "sip_deg": sip_deg(est, ref),
+        "angle_deg": angle_deg(est, ref),
+    }
+    out.update(_jitters(est, pe, fps))
+    out["lag_frames"] = float(np.mean(signal_lag(knee_angles(pe), knee_angles(pr))))
+    return out
+
+
+def reference_jitter(ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float) -> dict:
+    """``{jitter_knee_world, jitter_knee_pelvis}`` of the reference itself (how smooth real motion is)."""
+    return _jitters(ref, positions(ref, offsets, root_pos), fps)
+
+
+def aggregate(items: Iterable[tuple[int, dict]]) -> dict:
+    """Frame-weighted mean of per-take metric dicts ``[(frames, dict), ...]``; NaN values are skipped."""
+    items = list(items)
+    keys: list[str] = []
+    for _, d in items:
+        keys += [k for k in d if k not in keys]
+    out = {}
+    for k in keys:
+        num = den = 0.0
+        for n, d in items:
+            v = d.get(k)
+            if v is None or not np.isfinite(v) or n <= 0:
+                continue
+            num += float(n) * float(v)
+            den += float(n)
+        out[k] = num / den if den > 0 else float("nan")
+    return out
+
+
+def frames_weighted(values: Sequence[float], frames: Sequence[int]) -> float:
+    """Frame-weighted mean of one metric over takes (NaN skipped)."""
+    v = np.asarray(values, float)
+    w = np.asarray(frames, float)
+    ok = np.isfinite(v) & (w > 0)
+    return float(np.sum(v[ok] * w[ok]) / np.sum(w[ok])) if ok.any() else float("nan")
