@@ -3,8 +3,8 @@
 as a translucent ghost, knees coloured by their error.
 
     python scripts/render_preview.py TAKE [--asf SKELETON.asf] [--reference REF.bvh]
-                                     [--frame N | --time SECONDS] [--mode rts] [--out preview.png]
-                                     [--size 960x540]
+                                     [--frame N | --time SECONDS] [--mode rts] [--model M.onnx]
+                                     [--out preview.png] [--size 960x540]
 
 Imports through the add-on (``importer.import_file``: the same path as File > Import), adds a
 body mesh per armature (``addon/blender/body_mesh.py``), a floor, a sun and a camera aimed at
@@ -29,6 +29,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--frame", type=int, default=None, help="scene frame (default: the take's middle)")
     ap.add_argument("--time", type=float, default=None, help="time in seconds instead of --frame")
     ap.add_argument("--mode", default="rts", help="smoothing mode (default rts)")
+    ap.add_argument("--model", default="", help="ONNX model (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=Path("preview.png"))
     ap.add_argument("--size", default="960x540", help="WIDTHxHEIGHT")
     return ap.parse_args(argv)
@@ -61,7 +62,7 @@ def add_stage(scene, target, height: float) -> None:
     s = 6.0 * height
     floor.from_pydata([(-s, -s, 0), (s, -s, 0), (s, s, 0), (-s, s, 0)], [], [(0, 1, 2, 3)])
     mat = bpy.data.materials.new("SP_Floor")
-    mat.diffuse_color = (0.22, 0.22, 0.24, 1.0)
+    mat.diffuse_color = (0.34, 0.34, 0.36, 1.0)
     floor.materials.append(mat)
     fo = bpy.data.objects.new("Floor", floor)
     fo.location = (target[0], target[1], 0.0)
@@ -71,8 +72,8 @@ def add_stage(scene, target, height: float) -> None:
     scene.collection.objects.link(sun)
     cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
     cam.data.lens = 40
-    aim = Vector((target[0], target[1], 0.52 * height))
-    cam.location = aim + Vector((1.1, -2.6, 0.35)) * height  # the body faces −Y: in front, to its left
+    aim = Vector((target[0], target[1], 0.47 * height))
+    cam.location = aim + Vector((0.9, -2.2, 0.3)) * height  # the body faces −Y: in front, to its left
     cam.rotation_euler = (aim - cam.location).to_track_quat("-Z", "Y").to_euler()
     scene.collection.objects.link(cam)
     scene.camera = cam
@@ -91,7 +92,8 @@ def render(args: argparse.Namespace) -> Path:
     try:
         scene = bpy.context.scene
         scene.render.fps, scene.render.fps_base = 60, 1.0
-        opts = importer.ImportOptions(mode=args.mode, asf_path=args.asf, reference_path=args.reference)
+        opts = importer.ImportOptions(mode=args.mode, asf_path=args.asf, reference_path=args.reference,
+                                      model_path=args.model)
         res = importer.import_file(bpy.context, args.take, opts)
         print(res.summary())
         body_mesh.create(res.obj, "ESTIMATE")
