@@ -124,7 +124,8 @@ def test_port_configs_from_settings(scene):
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="pseudo-terminals need POSIX")
-def test_connect_stream_record_stop_over_ptys(scene, tmp_path):
+def test_connect_stream_record_stop_over_ptys(scene, tmp_path, model_path):
+    """Connect → live pose through the network and causal filter → Record → Stop bakes a new armature (RTS)."""
     from addon.core.live.simulator import PtySimulator
 
     q, _ = synthetic.walking_take(seconds=1.5, fps=100.0).sensors()
@@ -138,6 +139,7 @@ def test_connect_stream_record_stop_over_ptys(scene, tmp_path):
     try:
         sess = live_ui.session()
         assert sess is not None and bpy.app.timers.is_registered(live_ui.tick)
+        assert sess.estimator.kind == "network", live_ui._state["note"]
         obj = bpy.data.objects[live_ui._state["target"]]
         assert armature.is_sparsepose_armature(obj)
         assert bpy.ops.sparsepose.live_record() == {"FINISHED"}
@@ -154,13 +156,9 @@ def test_connect_stream_record_stop_over_ptys(scene, tmp_path):
         take, journal = live_ui.stop_recording(bpy.context)
         assert take.n_frames == 90 and take.fps == 60.0  # 1.49 s of device time at the scene's 60 fps
         assert journal.is_file() and journal.parent == tmp_path / "takes"
-        try:
-            res = live_ui.bake_take(bpy.context, take, journal)
-        except Exception as exc:  # noqa: BLE001
-            if "model" in str(exc).lower() or "smoothing" in str(exc).lower() or isinstance(exc, ImportError):
-                pytest.skip(f"baking needs the network model and smoothing module: {exc}")
-            raise
+        res = live_ui.bake_take(bpy.context, take, journal)
         assert res.obj.animation_data.action is not None and res.frames == take.n_frames
+        assert res.estimate.mode == "rts" and res.obj is not obj and res.obj.sparsepose.source_path == str(journal)
     finally:
         bpy.ops.sparsepose.live_disconnect()
         sim.close()
