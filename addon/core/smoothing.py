@@ -268,7 +268,7 @@ def smooth(
         strength: slider in ``[0, 1]``; None = :data:`DEFAULT_STRENGTH` of the mode.
         fps: frame rate, Hz.
         params: filter parameters (needed by the Kalman modes).
-        variance: ``[F, K, 3]`` the network's variance estimate (needed by the ``*_conf`` modes).
+        variance: ``[F, K, 3]`` (or broadcastable) the network's variance estimate, rad² (``*_conf`` modes).
         valid: ``[F]`` or ``[F, K]``; False frames are bridged (prediction / hold).
     """
     _check_mode(mode)
@@ -287,9 +287,10 @@ def smooth(
         r_var_t = None
         if mode in CONF_MODES:
             _need_variance(mode, variance)
-            var = np.asarray(variance, dtype=float)
-            if var.shape != (F, K, 3):
-                raise ValueError(f"variance must be [frames, segments, 3] = {(F, K, 3)}, got {var.shape}")
+            try:
+                var = np.broadcast_to(np.asarray(variance, dtype=float), (F, K, 3))
+            except ValueError:
+                raise ValueError(f"variance must be [frames, segments, 3] = {(F, K, 3)}, got {np.shape(variance)}") from None
             ref = params.var_ref
             if ref is None:  # no calibration stored: the take's own mean (offline only)
                 w = np.ones((F, K)) if v is None else v.astype(float)
