@@ -1,6 +1,7 @@
-"""Frame-change handler: the knee bones' colour follows the current frame's knee error.
+"""App handlers: the knee colours follow the current frame's knee error (``frame_change_post``);
+undo / redo / file load drop the cached knee-error series (rebuilt from the curves on demand).
 
-Registered on ``frame_change_post`` (persistent across file loads), removed on unregister.
+All persistent across file loads, all removed on unregister.
 Touches only the knee colours (pose bones, preview-mesh materials) of SparsePose estimates in the scene.
 """
 from __future__ import annotations
@@ -31,13 +32,26 @@ def on_frame_change(scene, depsgraph=None) -> None:
             update_knee_colors(obj, scene.frame_current)
 
 
+@persistent
+def on_data_replaced(*_args) -> None:
+    """After undo, redo or loading a file the curves may differ from the cached series: drop it."""
+    state.clear_series()
+
+
+_HANDLERS = (("frame_change_post", on_frame_change), ("undo_post", on_data_replaced),
+             ("redo_post", on_data_replaced), ("load_post", on_data_replaced))
+
+
 def register() -> None:
-    if on_frame_change not in bpy.app.handlers.frame_change_post:
-        bpy.app.handlers.frame_change_post.append(on_frame_change)
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if fn not in handlers:
+            handlers.append(fn)
 
 
 def unregister() -> None:
-    for h in list(bpy.app.handlers.frame_change_post):
-        if getattr(h, "__name__", "") == on_frame_change.__name__ and \
-                getattr(h, "__module__", "") == on_frame_change.__module__:
-            bpy.app.handlers.frame_change_post.remove(h)
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        for h in list(handlers):
+            if getattr(h, "__name__", "") == fn.__name__ and getattr(h, "__module__", "") == fn.__module__:
+                handlers.remove(h)

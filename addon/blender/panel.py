@@ -26,6 +26,8 @@ class SPARSEPOSE_PT_main(bpy.types.Panel):
         col = box.column(align=True)
         col.prop(s, "smoothing_mode", text="")
         col.prop(s, "smoothing_strength", slider=True)
+        if s.status:
+            box.label(text=s.status, icon="ERROR" if s.status.startswith("Cannot") else "CHECKMARK")
         if state.get(obj) is None:
             box.label(text="Network output not in memory:", icon="FILE_REFRESH")
             box.label(text="re-smoothing re-reads the take once")

@@ -31,9 +31,16 @@ def _smoothing_items(self, context):
 def _on_smoothing_changed(self, context) -> None:
     if _suspended["depth"] or self.role != "ESTIMATE":
         return
+    from ..core.take import TakeError
     from . import cleanup
 
-    cleanup.resmooth_object(self.id_data, context)
+    try:
+        est, seconds = cleanup.resmooth_object(self.id_data, context)
+    except TakeError as exc:  # e.g. the source file moved since the .blend was saved
+        self.status = f"Cannot re-read the take: {exc}"
+        print("SparsePose:", self.status)
+        return
+    self.status = f"Re-smoothed ({est.mode}, {est.strength:.2f}) in {seconds * 1000:.0f} ms"
 
 
 class SparsePoseObjectSettings(bpy.types.PropertyGroup):
@@ -59,6 +66,7 @@ class SparsePoseObjectSettings(bpy.types.PropertyGroup):
     frame_start: IntProperty(name="Start frame", default=1)
     scene_fps: FloatProperty(name="Baked at", default=60.0, description="Frame rate the curves were baked at")
     has_confidence: BoolProperty(name="Model has confidence", default=False)
+    status: StringProperty(name="Status", description="What the last re-smoothing did")
     smoothing_mode: EnumProperty(name="Smoothing", items=_smoothing_items, update=_on_smoothing_changed,
                                  default=modes.default_number("rts"),
                                  description="Filter applied to the network output")

@@ -113,6 +113,11 @@ def series_from_fcurves(obj) -> KneeSeries | None:
     return KneeSeries(rows[0][:, 0].astype(float), np.stack((rows[0][:, 1], rows[1][:, 1]), axis=1).astype(float))
 
 
+def clear_series() -> None:
+    """Forget the cached series only (the curves are the truth after undo or a file load)."""
+    _series.clear()
+
+
 def clear() -> None:
     """Forget everything (unregister)."""
     _estimates.clear()

@@ -106,6 +106,13 @@ def test_import_asf_amc(scene, shared_data):
     assert est.knee_error is not None and np.isfinite(est.knee_error).all()
 
 
+def test_import_mvnx(scene, shared_data):
+    obj = imported(shared_data / "mvn/test_mocap.mvnx")
+    est = state.get(obj)
+    check_one_key_per_frame(obj, est.n_frames)
+    assert obj.sparsepose.reference is not None
+
+
 def test_import_amc_finds_its_asf(scene, shared_data):
     obj = imported(shared_data / "hdm05/dg/HDM_dg_06-03_03_120.amc")
     assert state.get(obj).n_frames > 50  # 1.7 s at 120 Hz, resampled to the model's 60 Hz
@@ -161,6 +168,7 @@ def test_resmoothing_changes_curves_and_error(scene, shared_data):
     assert not np.allclose(knee_curves(obj), err_before)
     assert obj[state.PROP_MEAN] != mean_before
     assert np.allclose(state.series(obj).errors, knee_curves(obj), atol=1e-6)
+    assert obj.sparsepose.status.startswith("Re-smoothed (none")
     est = state.get(obj)
     assert np.allclose(knee_curves(obj), est.knee_error, atol=1e-6)
     check_one_key_per_frame(obj, est.n_frames)

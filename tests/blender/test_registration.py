@@ -17,7 +17,8 @@ def snapshot():
         classes={c.__name__ for c in registration.CLASSES if getattr(c, "is_registered", False)},
         object_prop=hasattr(bpy.types.Object, "sparsepose"),
         wm_prop=hasattr(bpy.types.WindowManager, "sparsepose_overlay"),
-        handlers=[h for h in bpy.app.handlers.frame_change_post if h.__module__.startswith("addon.")],
+        handlers=[h for name in ("frame_change_post", "undo_post", "redo_post", "load_post")
+                  for h in getattr(bpy.app.handlers, name) if h.__module__.startswith("addon.")],
         menu=operators.menu_import in getattr(bpy.types.TOPBAR_MT_file_import, "_dyn_ui_initialize", lambda: [])(),
         op=hasattr(bpy.types, "SPARSEPOSE_OT_import_take"),
         fh=hasattr(bpy.types, "SPARSEPOSE_FH_import_take"),
@@ -40,7 +41,7 @@ def test_register_unregister_twice_leaves_no_trace(unregistered):
         on = snapshot()
         assert on["classes"] == {c.__name__ for c in registration.CLASSES}
         assert on["object_prop"] and on["wm_prop"] and on["op"] and on["fh"] and on["menu"]
-        assert len(on["handlers"]) == 1
+        assert len(on["handlers"]) == 4
         addon.unregister()
         assert snapshot() == before
 
