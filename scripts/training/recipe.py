@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict, replace
 import tempfile
 import time
 from pathlib import Path
@@ -40,19 +41,16 @@ NOISE = sensors.NoiseModel()
 
 
 def augment(arrays: dataset.Arrays, rng: np.random.Generator) -> np.ndarray:
-    """One random realisation of the sensor-noise model for every take, ``[N, 5, 4]``."""
+    """One random realisation of the sensor-noise model for every take, ``[N, 5, 4]``.
+
+    Dropouts are left out here: training sees every frame; gaps are the filter's job.
+    """
+    noise = replace(NOISE, dropout=0.0)
     out = []
-    for k, (a, b) in enumerate(zip(arrays.starts[:-1], arrays.starts[1:])):
-        take = _array_take(arrays.sensors[a:b])
-        q, _ = sensors.virtual_sensors(take, NOISE, seed=int(rng.integers(1 << 31)))
+    for a, b in zip(arrays.starts[:-1], arrays.starts[1:]):
+        q, _ = sensors.apply_noise(arrays.sensors[a:b], dataset.FPS, noise, seed=int(rng.integers(1 << 31)))
         out.append(q)
     return np.concatenate(out)
-
-
-def _array_take(sensor_quats: np.ndarray):
-    from addon.core.take import Take
-
-    return Take(name="aug", fps=dataset.FPS, sensor_quats=sensor_quats, sensor_valid=np.ones(sensor_quats.shape[:2], bool))
 
 
 def _weights(config: dict) -> np.ndarray:
@@ -156,7 +154,7 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
         "name": name, "format": "sparsepose-model-1", "fps": dataset.FPS, "config": cfg,
         "layers": sizes, "parameters": int(sum(w.size + b.size for w, b in zip(net.W, net.b))),
         "training": {"seed": seed, "epochs": n_epochs, "final_loss": float(losses[-1]), "mirror": spec["mirror"],
-                     "noise_augmentation": spec["noise"], "noise_model": NOISE.to_dict() if hasattr(NOISE, "to_dict") else str(NOISE),
+                     "noise_augmentation": spec["noise"], "noise_model": asdict(NOISE),
                      "seconds": None},
         "split": {part: [str(f.relative_to(dataset.data_root() if data is None else data)) for f in fs] for part, fs in files.items()},
         "split_subjects": dataset.SPLIT_SUBJECTS,
