@@ -1,0 +1,233 @@
+#!/usr/bin/env python3
+"""Smoothing benchmarks: offline filter / RTS throughput and live per-step latency.
+
+    python scripts/bench/smoothing_bench.py [--frames 216000] [--q-scale 0.3] [--json]
+
+``bench_offline(quats [F, 23, 4], params, fps)`` → dict(kalman_fps, rts_fps, ...): frames per second of
+the causal filter (``smoothing`` mode "kalman") and of filter + RTS smoother (mode "rts"), best of a
+few runs after a warm-up run. ``baseline_loop_kalman(quats, params, fps)`` → dict(fps, max_diff, ...):
+the same maths as a straightforward per-frame, per-segment Python loop, run on the first frames and
+checked against ``kalman_filter`` (the honest baseline, measured in the same run).
+``bench_step_latency(params, fps, n=5000)`` → dict(step_p50_ms, step_p99_ms, baseline_loop_step_p99_ms)
+for ``KalmanStep`` with 23 segments. Importing this module does nothing.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _path() -> None:
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+
+
+def synthetic_take(frames: int, fps: float = 60.0, seed: int = 0, noise_rad: float = 0.05):
+    """``[frames, 23, 4]`` network-like output: every segment swinging about its own axis, plus white noise."""
+    _path()
+    import numpy as np
+
+    from addon.core import rotations as rot
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / fps
+    axis = rng.normal(size=(23, 3))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    phase = rng.uniform(0, 2 * np.pi, 23)
+    angle = 0.8 * np.sin(2 * np.pi * 0.9 * t[:, None] + phase)
+    q = rot.exp(axis * angle[..., None])
+    return rot.multiply(q, rot.exp(rng.normal(scale=noise_rad, size=(frames, 23, 3))))
+
+
+def default_params(n_segments: int = 23):
+    """Filter parameters of the size of the network's (5° per axis, σa = 30 rad/s²)."""
+    _path()
+    from addon.core import kalman as kf
+
+    return kf.FilterParams.default(n_segments)
+
+
+def _best(fn, repeats: int) -> float:
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_offline(quats, params, fps: float = 60.0, q_scale: float = 0.3, repeats: int = 2) -> dict:
+    """Throughput (frames/s) of ``kalman_filter`` alone and of filter + ``rts_smooth``, best of ``repeats``.
+
+    A first untimed run warms the allocator (a fresh process pays page faults on first touch).
+    """
+    _path()
+    from addon.core import kalman as kf
+
+    F = int(quats.shape[0])
+    dt = 1.0 / fps
+    res = kf.kalman_filter(quats, params, dt, q_scale=q_scale)
+    kf.rts_smooth(res)
+    t_kf = _best(lambda: kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False), repeats)
+    holder = {}
+
+    def forward():
+        holder["r"] = kf.kalman_filter(quats, params, dt, q_scale=q_scale)
+
+    def both():
+        kf.rts_smooth(kf.kalman_filter(quats, params, dt, q_scale=q_scale))
+
+    t_fw = _best(forward, repeats)
+    t_bw = _best(lambda: kf.rts_smooth(holder["r"]), repeats)
+    t_rts = _best(both, repeats)
+    return {
+        "frames": F, "segments": int(quats.shape[1]), "q_scale": q_scale,
+        "kalman_fps": F / t_kf, "rts_fps": F / t_rts,
+        "kalman_s": t_kf, "rts_s": t_rts, "forward_with_pred_s": t_fw, "backward_s": t_bw,
+        "blocks": res.stats["blocks"], "warmup": res.stats["warmup"], "reruns": res.stats["reruns"],
+    }
+
+
+class _LoopKalman:
+    """The filter as a plain per-segment, per-axis Python loop (floats and ``math``): the baseline."""
+
+    def __init__(self, params, dt: float, q_scale: float):
+        from addon.core import kalman as kf
+
+        self.dt = dt
+        r = params.r_var
+        q = params.sigma_a2 * (q_scale * dt**4)
+        self.K = r.shape[0]
+        self.r = [[float(r[k, i]) for i in range(3)] for k in range(self.K)]
+        self.q = [[float(q[k, i]) for i in range(3)] for k in range(self.K)]
+        self.x = [[1.0, 0.0, 0.0, 0.0] for _ in range(self.K)]
+        self.v = [[0.0, 0.0, 0.0] for _ in range(self.K)]
+        p11 = (kf.P0_OMEGA_SD * dt) ** 2
+        self.P = [[[kf.P0_ANGLE_VAR, 0.0, p11] for _ in range(3)] for _ in range(self.K)]
+
+    @staticmethod
+    def _mul(a, b):
+        aw, ax, ay, az = a
+        bw, bx, by, bz = b
+        return [aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw]
+
+    @staticmethod
+    def _exp(v):
+        a = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        k = math.sin(0.5 * a) / a if a > 0 else 0.5
+        return [math.cos(0.5 * a), v[0] * k, v[1] * k, v[2] * k]
+
+    @staticmethod
+    def _log(q):
+        w, x, y, z = q
+        if w < 0:
+            w, x, y, z = -w, -x, -y, -z
+        s = math.sqrt(x * x + y * y + z * z)
+        k = 2.0 * math.atan2(s, w) / s if s > 0 else 2.0
+        return [x * k, y * k, z * k]
+
+    def step(self, z):
+        out = []
+        for k in range(self.K):
+            v = self.v[k]
+            qp = self._mul(self.x[k], self._exp(v))
+            c = qp
+            zq = self._log(self._mul([c[0], -c[1], -c[2], -c[3]], list(z[k])))
+            th = [0.0, 0.0, 0.0]
+            for i in range(3):
+                p00, p01, p11 = self.P[k][i]
+                q = self.q[k][i]
+                pp11 = p11 + q
+                pp01 = p01 + p11 + 0.5 * q
+                pp00 = p00 + 2.0 * p01 + p11 + 0.25 * q
+                s = pp00 + self.r[k][i]
+                k0, k1 = pp00 / s, pp01 / s
+                a = self.r[k][i] / s
+                self.P[k][i] = [a * pp00, a * pp01, pp11 - k1 * pp01]
+                th[i] = k0 * zq[i]
+                v[i] += k1 * zq[i]
+            self.x[k] = self._mul(qp, self._exp(th))
+            out.append(self.x[k])
+        return out
+
+
+def baseline_loop_kalman(quats, params, fps: float = 60.0, q_scale: float = 0.3, frames: int = 600) -> dict:
+    """The straightforward loop on the first ``frames`` frames: its frames/s and its largest
+    difference to ``kalman_filter`` (the same maths, so ~1e-12)."""
+    _path()
+    import numpy as np
+
+    from addon.core import kalman as kf
+
+    z = np.asarray(quats[:frames], dtype=float)
+    loop = _LoopKalman(params, 1.0 / fps, q_scale)
+    t0 = time.perf_counter()
+    out = np.array([loop.step(z[i].tolist()) for i in range(z.shape[0])])
+    t = time.perf_counter() - t0
+    ref = kf.kalman_filter(z, params, 1.0 / fps, q_scale=q_scale).quats
+    return {"frames": int(z.shape[0]), "fps": z.shape[0] / t, "step_mean_ms": 1e3 * t / z.shape[0],
+            "max_diff": float(np.abs(out - ref).max())}
+
+
+def bench_step_latency(params=None, fps: float = 60.0, n: int = 5000, q_scale: float = 30.0) -> dict:
+    """Per-sample latency of ``KalmanStep.step`` (23 segments) and of the loop baseline, ms."""
+    _path()
+    import numpy as np
+
+    from addon.core import kalman as kf
+
+    params = default_params() if params is None else params
+    z = synthetic_take(n, fps, seed=1)
+    st = kf.KalmanStep(params, 1.0 / fps, q_scale)
+    for i in range(min(200, n)):
+        st.step(z[i])
+    times = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter()
+        st.step(z[i])
+        times[i] = time.perf_counter() - t0
+    loop = _LoopKalman(params, 1.0 / fps, q_scale)
+    m = min(n, 1000)
+    lt = np.empty(m)
+    for i in range(m):
+        zi = z[i].tolist()
+        t0 = time.perf_counter()
+        loop.step(zi)
+        lt[i] = time.perf_counter() - t0
+    return {
+        "step_p50_ms": float(np.percentile(times, 50) * 1e3), "step_p99_ms": float(np.percentile(times, 99) * 1e3),
+        "baseline_loop_step_p50_ms": float(np.percentile(lt, 50) * 1e3),
+        "baseline_loop_step_p99_ms": float(np.percentile(lt, 99) * 1e3),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=216_000, help="frames of the synthetic take (216000 = 1 h at 60 Hz)")
+    ap.add_argument("--fps", type=float, default=60.0)
+    ap.add_argument("--q-scale", type=float, default=0.3)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    a = ap.parse_args(argv)
+    params = default_params()
+    z = synthetic_take(a.frames, a.fps)
+    out = {"offline": bench_offline(z, params, a.fps, a.q_scale),
+           "baseline_loop": baseline_loop_kalman(z, params, a.fps, a.q_scale),
+           "step": bench_step_latency(params, a.fps)}
+    if a.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(k, {kk: (round(vv, 4) if isinstance(vv, float) else vv) for kk, vv in v.items()})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
