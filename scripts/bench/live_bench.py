@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Live-mode benchmarks: per-frame cost of decode + network + filter, and a soak over pseudo-terminals.
 
-    python scripts/bench/live_bench.py [--frames 2000] [--soak-seconds 60] [--ports 5] [--rate 240] [--json]
+    python scripts/bench/live_bench.py [--frames 2000] [--soak-seconds 60] [--ports 5] [--rate 240] [--model M.onnx] [--json]
 
 ``bench_live_step(...)`` → dict with decode / estimator / total per-frame p50 and p99 (µs) and the
 decoders' byte throughput. ``live_soak(ports=5, rate_hz=240, seconds=60)`` → dict(ports, rate_hz,
@@ -138,8 +138,8 @@ def live_soak(ports: int = 5, rate_hz: float = 240.0, seconds: float = 60.0, pro
     time.sleep(0.5)
     wall = time.monotonic() - t0
     status = session.status()
-    steps = list(session._steps)
-    lat = list(session._latency)
+    tm = session.timings()
+    steps, lat = tm["step_s"], tm["latency_s"]
     take = session.stop_recording()
     session.stop()
     sim.close()
@@ -166,11 +166,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ports", type=int, default=5)
     p.add_argument("--rate", type=float, default=240.0)
     p.add_argument("--protocol", choices=("xbus", "line"), default="xbus")
+    p.add_argument("--model", default=None, help="ONNX model (default: the shipped one; none: sensor segments only)")
+    p.add_argument("--mode", default="kalman", help="causal smoothing mode")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
-    out = {"step_xbus": bench_live_step(a.frames, "xbus"), "step_line": bench_live_step(a.frames, "line")}
+    out = {"step_xbus": bench_live_step(a.frames, "xbus", model=a.model, mode=a.mode),
+           "step_line": bench_live_step(a.frames, "line", model=a.model, mode=a.mode)}
     if a.soak_seconds > 0:
-        out["soak"] = live_soak(a.ports, a.rate, a.soak_seconds, a.protocol)
+        out["soak"] = live_soak(a.ports, a.rate, a.soak_seconds, a.protocol, model=a.model, mode=a.mode)
     if a.json:
         print(json.dumps(out, indent=1))
     else:

@@ -250,6 +250,10 @@ class LiveSession:
         take.sensors_pelvis_relative = not self.has_pelvis
         return take
 
+    def timings(self) -> dict:
+        """Recent per-step estimator times and sample-read → result latencies (s), copies."""
+        return {"step_s": list(self._steps), "latency_s": list(self._latency)}
+
     def status(self) -> SessionStatus:
         """A snapshot of every port and of the pipeline."""
         ports = [w.status() for w in self._workers] or [PortStatus(p.port, p.segment, p.protocol, state="stopped")

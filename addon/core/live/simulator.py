@@ -23,9 +23,7 @@ from .. import body
 from . import line_protocol, xbus
 
 #: Status codes in :attr:`PortLog.status`.
-SENT, CORRUPT, DROP, UNPLUGGED, OVERFLOW = 0, 1, 2, 3, 4
-#: Unwritten bytes kept per pty before frames are thrown away (nobody reading).
-MAX_PENDING = 1 << 16
+SENT, CORRUPT, DROP, UNPLUGGED, OVERFLOW = 0, 1, 2, 3, 4  # OVERFLOW: the pty was full (nobody reading)
 
 
 @dataclass
@@ -74,11 +72,14 @@ class _Pty:
         return self.master >= 0
 
     def write(self, data: bytes) -> bool:
-        """Queue and write what the pty takes now; False when the backlog overflowed (frame thrown away)."""
-        if len(self.pending) + len(data) > MAX_PENDING:
-            self._flush()
-            if len(self.pending) + len(data) > MAX_PENDING:
-                return False
+        """Write a frame as a UART would: when the pty does not take it (nobody reading), it is lost.
+
+        Only the rest of a partly written frame is kept, so framing stays intact; returns False
+        when the frame was thrown away.
+        """
+        self._flush()
+        if self.pending:
+            return False
         self.pending += data
         self._flush()
         return True
