@@ -5,7 +5,7 @@
 
 ``bench_offline(quats [F, 23, 4], params, fps)`` → dict(kalman_fps, rts_fps, ...): frames per second of
 the causal filter (``smoothing`` mode "kalman") and of filter + RTS smoother (mode "rts"), best of a
-few runs after a warm-up run. ``baseline_loop_kalman(quats, params, fps)`` → dict(fps, max_diff, ...):
+few runs after a warm-up run, by wall clock and (``*_fps_cpu``) by this process's CPU time. ``baseline_loop_kalman(quats, params, fps)`` → dict(fps, max_diff, ...):
 the same maths as a straightforward per-frame, per-segment Python loop, run on the first frames and
 checked against ``kalman_filter`` (the honest baseline, measured in the same run).
 ``bench_step_latency(params, fps, n=5000)`` → dict(step_p50_ms, step_p99_ms, baseline_loop_step_p99_ms)
@@ -52,12 +52,15 @@ def default_params(n_segments: int = 23):
     return kf.FilterParams.default(n_segments)
 
 
-def _best(fn, repeats: int) -> float:
-    best = math.inf
+def _best(fn, repeats: int) -> tuple[float, float]:
+    """``(wall s, cpu s)`` of the fastest of ``repeats`` runs (CPU time: this process only,
+    which is what counts when other jobs share the cores)."""
+    best = (math.inf, math.inf)
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        t = (time.perf_counter() - t0, time.process_time() - c0)
+        best = min(best, t)
     return best
 
 
@@ -87,8 +90,10 @@ def bench_offline(quats, params, fps: float = 60.0, q_scale: float = 0.3, repeat
     t_rts = _best(both, repeats)
     return {
         "frames": F, "segments": int(quats.shape[1]), "q_scale": q_scale,
-        "kalman_fps": F / t_kf, "rts_fps": F / t_rts,
-        "kalman_s": t_kf, "rts_s": t_rts, "forward_with_pred_s": t_fw, "backward_s": t_bw,
+        "kalman_fps": F / t_kf[0], "rts_fps": F / t_rts[0],
+        "kalman_fps_cpu": F / t_kf[1], "rts_fps_cpu": F / t_rts[1],
+        "kalman_s": t_kf[0], "rts_s": t_rts[0], "forward_with_pred_s": t_fw[0], "backward_s": t_bw[0],
+        "backward_fps_cpu": F / t_bw[1],
         "blocks": res.stats["blocks"], "warmup": res.stats["warmup"], "reruns": res.stats["reruns"],
     }
 

@@ -232,3 +232,21 @@ def test_exp_polynomial_matches_trig():
         np.testing.assert_allclose(w[:-1], np.cos(a / 2), atol=3e-16)
         np.testing.assert_allclose(vx[:-1], np.sin(a / 2), atol=3e-16)
     assert z0.size == 2001
+
+
+def test_benchmark_module_runs_and_its_loop_baseline_is_the_same_filter():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "bench" / "smoothing_bench.py"
+    spec = importlib.util.spec_from_file_location("smoothing_bench", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)  # importing does no work
+    z = bench.synthetic_take(3000)
+    p = bench.default_params()
+    off = bench.bench_offline(z, p, FPS, repeats=1)
+    assert off["kalman_fps"] > 0 and off["rts_fps"] > 0
+    base = bench.baseline_loop_kalman(z, p, FPS, frames=60)
+    assert base["max_diff"] < 1e-9
+    lat = bench.bench_step_latency(p, FPS, n=50)
+    assert set(lat) >= {"step_p50_ms", "step_p99_ms", "baseline_loop_step_p99_ms"}
