@@ -522,6 +522,9 @@ def _cov_dist(a: State, b: State) -> np.ndarray:
                  [np.zeros_like(b[0])] * 3)
 
 
+_MAX_TRANSIENT = 4096
+
+
 def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: int):
     """Predicted and filtered covariances and gains over ``n`` frames (data-independent).
 
@@ -536,14 +539,17 @@ def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: in
     p00, p01, p11 = initial_covariance((K, 3), dt)
     if r.ndim == 2 and g is None:
         rows = []
-        for t in range(n):
+        for t in range(min(n, _MAX_TRANSIENT)):
             out = _cov_step(p00, p01, p11, q00, q01, q11, r, 1.0)
             rows.append(out)
             if t > 0 and all(np.all(np.abs(a - b) <= 1e-15 * np.abs(b)) for a, b in zip(out[:6], rows[-2][:6])):
                 break
             p00, p01, p11 = out[3:6]
-        cols = [np.stack([row[i] for row in rows]) for i in range(8)]
-        return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
+        if len(rows) < n and len(rows) == _MAX_TRANSIENT:  # too slow to settle: the full-length recursion
+            p00, p01, p11 = initial_covariance((K, 3), dt)
+        else:
+            cols = [np.stack([row[i] for row in rows]) for i in range(8)]
+            return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
     rr = np.broadcast_to(r, (n, K, 3))
     gg = np.ones((n, K, 1)) if g is None else np.asarray(g, float).reshape(n, K, 1)
     k0s, k1s = steady_state_gains(rr.mean(axis=0), q11)
