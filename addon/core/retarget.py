@@ -14,7 +14,13 @@ Method, per mapped segment ``j`` (``G`` = global rotation of its rotation joint)
 * ``M0`` is the zero-pose body frame (its own up = pelvis → neck, its left = hips), so
   a zero pose need not stand upright in the world (CC_Base's ``RL_BoneRoot`` files lie
   on their back in the zero pose). In the two usual cases ``W·M0 = I``.
-* ``T_j = from_two_frames(frame_T, frame_zero)``: frames from (bone direction, twist
+* Torso segments (Pelvis, L5, L3, T12, T8, Neck, Head) take ``T_j = I``: their T-pose frame is
+  the zero pose's upright body frame ``M0``, not the direction of their bone. Rigs differ in
+  where they put the waist and spine joints (CC_Base's waist bone leans ~40° forward), so
+  aiming the pelvis at its L5 joint tilted the pelvis frame by ~10° between two rigs of the
+  same CMU take (cmu_iclone 002_01 vs the ASF/AMC 02_01), which every pelvis-relative limb
+  orientation inherited; with ``T = I`` the two agree within ~1° (pelvis) and ~2° (limbs).
+* Limb segments: ``T_j = from_two_frames(frame_T, frame_zero)``: frames from (bone direction, twist
   reference) in the MVN T-pose (:data:`body.TPOSE_DIRECTIONS`, twist reference
   :data:`body.FORWARD`, or :data:`body.LEFT` for feet and toes) and in the zero pose
   expressed in ``M0`` (bone direction = direction to the mapped child's origin).
@@ -52,6 +58,8 @@ _CHILD = {p: c for c, p in reversed(list(enumerate(body.PARENTS))) if p >= 0}  #
 _FEET = {body.INDEX[s] for s in ("LeftFoot", "RightFoot", "LeftToe", "RightToe")}
 _SPINE = [body.INDEX[s] for s in ("Pelvis", "L5", "L3", "T12", "T8")]
 _AXES = np.eye(3)
+#: Torso segments keep the zero pose's upright body frame as their T-pose frame (no bone aim).
+_TORSO = {body.INDEX[s] for s in ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head")}
 
 
 @dataclass
@@ -232,6 +240,9 @@ def retarget(
     have_t = np.zeros(body.N_SEGMENTS, bool)
     for s in range(body.N_SEGMENTS):
         child = _CHILD.get(s)
+        if s in _TORSO:
+            have_t[s] = True  # upright in the zero pose's body frame: identity (see the module docstring)
+            continue
         if s not in rj and s not in _SPINE:
             continue  # a missing segment moves with its parent: it takes the parent's correction
         if child is not None:
