@@ -118,7 +118,7 @@ def test_import_amc_finds_its_asf(scene, shared_data):
     assert state.get(obj).n_frames > 50  # 1.7 s at 120 Hz, resampled to the model's 60 Hz
 
 
-def test_import_csv_with_reference_file(scene, shared_data, tmp_path):
+def test_import_csv_with_reference_file(scene, shared_data, tmp_path, model_path):
     from addon.core.readers import read_take, write_sensor_csv
 
     bvh = shared_data / BVH
@@ -130,7 +130,8 @@ def test_import_csv_with_reference_file(scene, shared_data, tmp_path):
     obj2 = imported(csv, reference_path=str(bvh))
     est = state.get(obj2)
     assert est.knee_error is not None and obj2.sparsepose.reference is not None
-    assert 0.0 < obj2[state.PROP_MEAN] < 2.0
+    shipped = Path(model_path).parent == Path(importer.__file__).resolve().parents[1] / "models"
+    assert 0.0 < obj2[state.PROP_MEAN] < (0.3 if shipped else 2.0)  # the tiny stand-in model is untrained
     check_one_key_per_frame(obj2, est.n_frames)
 
 
