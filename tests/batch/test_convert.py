@@ -24,22 +24,10 @@ TOL_DEG = 0.01
 
 # --------------------------------------------------------------------------- helpers
 
-def misaligned_segments(offsets: np.ndarray, tol_deg: float = 0.5) -> set[str]:
-    """Segments whose first child's T-pose offset does not point along the segment's T-pose direction.
-
-    For these the reader defines the segment's identity differently from the body that was written
-    (docs/batch.md, "BVH round trip"): their orientations come back rotated by a constant.
-    """
-    from addon.core.retarget import FOOT_DIRECTION
-
-    first_child = {p: c for c, p in reversed(list(enumerate(body.PARENTS))) if p >= 0}
-    out = set()
-    for s, c in first_child.items():
-        d = offsets[c] / max(np.linalg.norm(offsets[c]), 1e-12)
-        want = FOOT_DIRECTION if body.SEGMENTS[s] in ("LeftFoot", "RightFoot") else body.TPOSE_DIRECTIONS[s]
-        if np.degrees(np.arccos(np.clip(np.dot(d, want), -1, 1))) > tol_deg:
-            out.add(body.SEGMENTS[s])
-    return out
+#: The default body (``body.default_offsets``) puts the upper-arm origin 0.028·h above the shoulder origin,
+#: so the shoulder bone is 14.3° off ``body.TPOSE_DIRECTIONS`` and the reader defines the shoulders'
+#: identity along the bone: they come back rotated by that constant (docs/batch.md, "BVH files").
+DEFAULT_BODY_GAP = ("RightShoulder", "LeftShoulder")
 
 
 def read_back(path: Path, tmp: Path, names=None):
@@ -134,10 +122,15 @@ def test_bvh_writer_round_trip_synthetic(tmp_path, synthetic_walk):
     p0 = body.forward_kinematics(take.segment_quats, take.offsets_m, take.root_pos_m)
     p1 = body.forward_kinematics(back.segment_quats, back.offsets_m, back.root_pos_m)
     assert np.abs(p0 - p1).max() < 1e-5
-    bad = misaligned_segments(take.offsets_m)
-    assert bad <= {"RightShoulder", "LeftShoulder"}  # the default body's known gap (docs/batch.md)
-    keep = [i for i, s in enumerate(body.SEGMENTS) if s not in bad]
+    keep = [i for i, s in enumerate(body.SEGMENTS) if s not in DEFAULT_BODY_GAP]
     assert angles_deg(back.segment_quats[:, keep], take.segment_quats[:, keep]).max() < TOL_DEG
+
+
+@pytest.mark.xfail(reason="default body's shoulder offsets are 14.3 deg off TPOSE_DIRECTIONS (docs/batch.md)",
+                   strict=False)
+def test_bvh_writer_round_trip_default_body_shoulders(tmp_path, synthetic_walk):
+    back = read_back(bvh_writer.write_take_bvh(tmp_path / "walk.bvh", synthetic_walk), tmp_path)
+    assert angles_deg(back.segment_quats, synthetic_walk.segment_quats).max() < TOL_DEG
 
 
 def test_bvh_writer_bone_names_and_units(tmp_path, synthetic_walk):
@@ -166,13 +159,15 @@ def test_bad_arguments_in_process(tmp_path, capsys):
     cli = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cli)
     (tmp_path / "t.bvh").write_text("")
+    out = tmp_path / "out"
     cases = [
         ([str(tmp_path / "t.bvh")], "--out"),                                       # --out is required
-        ([str(tmp_path / "t.bvh"), "--out", str(tmp_path), "--jobs", "0"], "--jobs"),
-        ([str(tmp_path / "t.bvh"), "--out", str(tmp_path), "--strength", "2"], "--strength"),
-        ([str(tmp_path / "t.bvh"), "--out", str(tmp_path), "--smoothing", "wobble"], "--smoothing"),
-        ([str(tmp_path / "missing.csv"), "--out", str(tmp_path)], "missing.csv"),
-        ([str(tmp_path / "t.bvh"), "--out", str(tmp_path), "--model", str(tmp_path / "m.onnx")], "m.onnx"),
+        ([str(tmp_path / "t.bvh"), "--out", str(out), "--jobs", "0"], "--jobs"),
+        ([str(tmp_path / "t.bvh"), "--out", str(out), "--strength", "2"], "--strength"),
+        ([str(tmp_path / "t.bvh"), "--out", str(out), "--smoothing", "wobble"], "--smoothing"),
+        ([str(tmp_path / "missing.csv"), "--out", str(out)], "missing.csv"),
+        ([str(tmp_path / "t.bvh"), "--out", str(out), "--model", str(tmp_path / "m.onnx")], "m.onnx"),
+        ([str(tmp_path / "t.bvh"), "--out", str(tmp_path / "t.bvh")], "not a folder"),
     ]
     for argv, needle in cases:
         with pytest.raises(SystemExit) as exc:
@@ -289,14 +284,9 @@ def test_cli_bvh_round_trips_to_the_estimate(converted, takes_dir, model_path, t
         p0 = body.forward_kinematics(est.quats, est.offsets_m, est.root_pos_m)
         p1 = body.forward_kinematics(back.segment_quats, back.offsets_m, back.root_pos_m)
         assert np.abs(p0 - p1).max() < 1e-4, name
-        bad = misaligned_segments(est.offsets_m)
-        assert bad <= (set() if name == "walk" else {"L3"}), (name, bad)  # known gap: docs/batch.md
-        keep = [i for i, s in enumerate(body.SEGMENTS) if s not in bad]
-        assert angles_deg(back.segment_quats[:, keep], est.quats[:, keep]).max() < TOL_DEG, name
+        assert angles_deg(back.segment_quats, est.quats).max() < TOL_DEG, name  # all 23 segments
 
 
-@pytest.mark.xfail(reason="reader and body model disagree on the identity of segments whose first child is "
-                          "off their T-pose direction (CC_Base L3); docs/batch.md", strict=False)
 def test_bvh_round_trip_every_segment_on_a_real_take(tmp_path, shared_data):
     from addon.core.readers import read_take
     from tests.batch.conftest import REAL_TAKE
