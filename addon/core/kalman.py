@@ -534,6 +534,11 @@ def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: in
     when R is constant and every frame measured and the recursion reached its fixed point
     (row ``T − 1`` then holds for every later frame), else ``T = n``.
     """
+    return _covariances(r, g, qn, dt, n)[:4]
+
+
+def _covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: int):
+    """:func:`covariances` plus the gains as contiguous components ``([3, N, K], [3, N, K])`` (N ≥ T)."""
     q00, q01, q11 = qn
     K = q00.shape[0]
     p00, p01, p11 = initial_covariance((K, 3), dt)
@@ -549,12 +554,14 @@ def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: in
             p00, p01, p11 = initial_covariance((K, 3), dt)
         else:
             cols = [np.stack([row[i] for row in rows]) for i in range(8)]
-            return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
+            comps = tuple(np.ascontiguousarray(np.moveaxis(c, -1, 0)) for c in cols[6:8])
+            return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7], comps
     rr = np.broadcast_to(r, (n, K, 3))
     gg = np.ones((n, K, 1)) if g is None else np.asarray(g, float).reshape(n, K, 1)
     k0s, k1s = steady_state_gains(rr.mean(axis=0), q11)
     plan = plan_blocks(n, warmup_frames(float(closed_loop_radius(k0s, k1s).max())))
-    outs = [np.empty((plan.n_pad, K, 3)) for _ in range(8)]
+    outs = [np.empty((plan.n_pad, K, 3)) for _ in range(6)]
+    kc = [np.empty((3, plan.n_pad, K)) for _ in range(2)]
     last = n - 1
 
     def step(state, idx, wr):
@@ -562,6 +569,8 @@ def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: in
         res = _cov_step(state[0], state[1], state[2], q00, q01, q11, rr[ri], gg[ri])
         for o, v in zip(outs, res):
             o[wr] = v
+        kc[0][:, wr] = np.moveaxis(res[6], -1, 0)
+        kc[1][:, wr] = np.moveaxis(res[7], -1, 0)
         return res[3:6]
 
     def guess(idx):
@@ -569,7 +578,8 @@ def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: in
 
     run_blocked(plan, step, (p00[None], p01[None], p11[None]), guess, _cov_dist, tol=1e-12)
     cols = [o[:n] for o in outs]
-    return tuple(cols[0:3]), tuple(cols[3:6]), cols[6], cols[7]
+    k0, k1 = (np.moveaxis(c[:, :n], 0, -1) for c in kc)
+    return tuple(cols[0:3]), tuple(cols[3:6]), k0, k1, tuple(kc)
 
 
 # --------------------------------------------------------------------------- the filter
@@ -702,7 +712,7 @@ def kalman_filter(
     r = _prepare_r(params, K, F, r_var_t)
     qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (K, 3))) for a in process_noise(params, dt, q_scale))
     all_ok = bool(ok.all())
-    P_pred, P, k0, k1 = covariances(r, None if all_ok else ok.astype(float), qn, dt, F)
+    P_pred, P, k0, k1, (k0c, k1c) = _covariances(r, None if all_ok else ok.astype(float), qn, dt, F)
     T = k0.shape[0]
     if r.ndim == 2 and all_ok:
         radius = closed_loop_radius(*steady_state_gains(r, qn[2]))
@@ -711,19 +721,14 @@ def kalman_filter(
     plan = plan_blocks(F, warmup_frames(float(radius.max())), n_blocks)
     n_pad = plan.n_pad
     yc = padded_components(zin, n_pad, _IDENTITY)
-    if T == F:  # time-varying gains, read per frame (zero in the padding)
-        k0c, k1c = padded_components(k0, n_pad, (0, 0, 0)), padded_components(k1, n_pad, (0, 0, 0))
-        T = n_pad + 1
-    else:
-        k0c, k1c = np.ascontiguousarray(np.moveaxis(k0, -1, 0)), np.ascontiguousarray(np.moveaxis(k1, -1, 0))
-        k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]
+    k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]  # used once every row is ≥ T − 1
     outq = np.empty((4, n_pad, K))
     outp = np.empty((4, n_pad, K)) if store_pred else None
     outv = np.empty((3, n_pad, K))
 
     def step(s: State, idx: np.ndarray, wr) -> State:
         y = np.take(yc, idx, axis=1)
-        if idx[0] >= T - 1:
+        if idx[0] >= T - 1 and T < F:
             g0, g1 = k0_ss, k1_ss
         else:
             gi = np.minimum(idx, T - 1)
@@ -756,14 +761,19 @@ def kalman_filter(
     )
 
 
-def _rts_gains(P: tuple, P_pred: tuple) -> tuple[np.ndarray, ...]:
-    """``C_t = P_t Fᵀ (P⁻_t+1)⁻¹`` per axis as ``(c00, c01, c10, c11)``, ``[T, K, 3]`` (rows as in P)."""
+def _rts_c(P: tuple, Pn: tuple) -> tuple[np.ndarray, ...]:
+    """``C = P Fᵀ (P⁻_next)⁻¹`` per axis as ``(c00, c01, c10, c11)`` from filtered ``P`` and the next predicted ``Pn``."""
     p00, p01, p11 = P
-    n00, n01, n11 = (np.concatenate((a[1:], a[-1:]), axis=0) for a in P_pred)
+    n00, n01, n11 = Pn
     inv = 1.0 / (n00 * n11 - n01 * n01)
     a, b = p00 + p01, p01 + p11  # first column of P Fᵀ (the second is p01, p11)
     return ((a * n11 - p01 * n01) * inv, (p01 * n00 - a * n01) * inv,
             (b * n11 - p11 * n01) * inv, (p11 * n00 - b * n01) * inv)
+
+
+def _rts_gains(P: tuple, P_pred: tuple) -> tuple[np.ndarray, ...]:
+    """``C_t`` for every row of P (``[T, K, 3]``), the last row paired with itself (steady state)."""
+    return _rts_c(P, tuple(np.concatenate((a[1:], a[-1:]), axis=0) for a in P_pred))
 
 
 def rts_smooth(
@@ -797,9 +807,13 @@ def rts_smooth(
     out[F - 1] = result.quats[F - 1]
     if F == 1:
         return out
-    C = [np.ascontiguousarray(np.moveaxis(c, -1, 0)) for c in _rts_gains(result.P, result.P_pred)]
-    T = C[0].shape[1]
-    C_ss = [c[:, T - 1][:, None, :] for c in C]
+    T = result.P[0].shape[0]
+    full = T == F  # time-varying covariances: C from the rows each step needs (no [F, K, 3] temporaries)
+    if full:
+        Pf, Pp = result.P, result.P_pred
+    else:
+        C = [np.ascontiguousarray(np.moveaxis(c, -1, 0)) for c in _rts_gains(result.P, result.P_pred)]
+        C_ss = [c[:, T - 1][:, None, :] for c in C]
     k0, k1 = result.gains
     plan = plan_blocks(F - 1, warmup_frames(float(closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0)).max())), n_blocks)
     outs = np.empty((4, plan.n_pad, K))
@@ -808,7 +822,10 @@ def rts_smooth(
     def step(s: State, idx: np.ndarray, wr) -> State:
         t = top - idx
         np.maximum(t, 0, out=t)
-        if top - idx[-1] >= T - 1:
+        if full:
+            cs = _rts_c(tuple(a.take(t, axis=0) for a in Pf), tuple(a.take(t + 1, axis=0) for a in Pp))
+            c00, c01, c10, c11 = (np.moveaxis(c, -1, 0) for c in cs)
+        elif top - idx[-1] >= T - 1:
             c00, c01, c10, c11 = C_ss
         else:
             ci = np.minimum(t, T - 1)
