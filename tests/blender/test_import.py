@@ -277,3 +277,9 @@ def test_knee_error_survives_save_and_reload(scene, shared_data, tmp_path):
     s = state.series(obj)  # rebuilt from the curves for the overlay
     assert s is not None and np.allclose(s.errors, want)
     assert obj.sparsepose.reference is not None
+
+
+def test_invoke_with_a_dropped_file(scene, shared_data):
+    """The FileHandler path: invoke with ``filepath`` set (headless, the options popup runs straight through)."""
+    res = bpy.ops.sparsepose.import_take("INVOKE_DEFAULT", filepath=str(shared_data / BVH))
+    assert res == {"FINISHED"} and bpy.context.active_object.sparsepose.role == "ESTIMATE"
