@@ -45,10 +45,10 @@ class RestPose:
 
 
 def standing_root(offsets_m: np.ndarray) -> np.ndarray:
-    """Pelvis origin ``[3]`` of the T-pose body standing on z = 0 (same rule as the pipeline)."""
-    pos = body.forward_kinematics(rot.identity((body.N_SEGMENTS,)), offsets_m)
-    sole = min(pos[body.INDEX["LeftToe"], 2], pos[body.INDEX["LeftFoot"], 2] - 0.039 * body.body_height(offsets_m))
-    return np.array([0.0, 0.0, -sole])
+    """Pelvis origin ``[3]`` of the T-pose body standing on z = 0 (the pipeline's own rule)."""
+    from ..core.pipeline import standing_root as rule  # imported here: registration stays light
+
+    return rule(offsets_m)
 
 
 def rest_layout(offsets_m: np.ndarray) -> RestPose:
