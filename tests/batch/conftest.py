@@ -25,11 +25,17 @@ def run_cli(*args, env: dict | None = None, timeout: float = 300) -> subprocess.
 
 @pytest.fixture(scope="session")
 def model_path(tmp_path_factory) -> Path:
-    """The shipped model when there is one, else a tiny random network of the default configuration."""
+    """A copy of the shipped model when there is one (a retrain mid-session must not change the numbers
+    between the CLI runs and the in-process estimate), else a tiny random network of the default configuration."""
+    import shutil
+
     from addon.core.network import DEFAULT_MODEL
 
     if DEFAULT_MODEL.is_file() and DEFAULT_MODEL.with_suffix(".json").is_file():
-        return DEFAULT_MODEL
+        d = tmp_path_factory.mktemp("model")
+        shutil.copy(DEFAULT_MODEL.with_suffix(".json"), d / "default.json")
+        shutil.copy(DEFAULT_MODEL, d / "default.onnx")
+        return d / "default.onnx"
     pytest.importorskip("onnx")
     from addon.core import features
     from addon.core import rotations as rot
