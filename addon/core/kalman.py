@@ -444,6 +444,8 @@ def run_blocked(
         bad = np.nonzero(~(d <= tol))[0] + 1
         if bad.size == 0:
             break
+        if stats["passes"] > B or not np.all(np.isfinite(d)):  # each pass settles the first bad block
+            raise FloatingPointError("run_blocked: the recursion does not settle (non-finite state)")
         stats["passes"] += 1
         stats["reruns"] += int(bad.size)
         s = _take(end, bad - 1)
