@@ -129,6 +129,8 @@ def test_blocked_recursion_equals_the_sequential_loop_even_when_a_warmup_fails()
     blk = kf.kalman_filter(z, p, DT)
     assert blk.stats["blocks"] > 1
     np.testing.assert_allclose(blk.quats, seq.quats, atol=1e-10)
+    st = kf.KalmanStep(p, DT)
+    np.testing.assert_allclose(np.stack([st.step(z[i]) for i in range(F)]), blk.quats, atol=1e-9)
     np.testing.assert_allclose(kf.rts_smooth(blk), kf.rts_smooth(seq, n_blocks=1), atol=1e-10)
     # a dropout across block starts: the warm-up there sees no measurements and must be re-run
     valid = np.ones((F, K), bool)

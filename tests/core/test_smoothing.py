@@ -78,6 +78,20 @@ def test_stream_equals_offline_smoothing(mode):
     np.testing.assert_allclose(live, out, atol=1e-9)
 
 
+@pytest.mark.parametrize("mode", ["ema", "one_euro"])
+def test_long_take_blocked_recursion_equals_the_stream(mode):
+    rng = np.random.default_rng(8)
+    F, k = 6000, 2
+    z = rot.exp(np.cumsum(rng.normal(scale=0.02, size=(F, k, 3)), axis=0))
+    z[rng.random((F, k)) < 0.3] *= -1.0
+    valid = rng.random((F, k)) > 0.02
+    valid[2500:2700] = False
+    out = sm.smooth(z, mode, 0.4, FPS, valid=valid)
+    step = sm.make_stream(mode, 0.4, FPS, n_segments=k)
+    live = np.stack([step(z[i], None, valid[i]) for i in range(F)])
+    np.testing.assert_allclose(live, out, atol=1e-9)
+
+
 def test_ema_and_one_euro_reduce_jitter_more_with_more_strength():
     truth, z, _ = _take(900, seed=4, flip=0.0)
     for mode in ("ema", "one_euro", "kalman", "rts"):
