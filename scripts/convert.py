@@ -99,6 +99,7 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
 
         if not DEFAULT_MODEL.is_file():
             parser.error(f"no model: {DEFAULT_MODEL} not found (train one with scripts/train.py or pass --model)")
+        model = DEFAULT_MODEL
     options = batch.Options(
         out_dir=str(out), model=str(model.resolve()) if model else None, mode=args.smoothing,
         strength=args.strength, fps=args.fps, bvh="bvh" in args.format or bool(args.bone_names), bone_names=names,

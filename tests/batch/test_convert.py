@@ -345,3 +345,10 @@ def test_blender_executable_pool_worker(tmp_path, takes_dir, model_path):
     bad = batch.subprocess_worker([sys.executable, str(CONVERT)], batch.Job("broken", str(takes_dir / "broken.bvh"),
                                                                             None, opts))
     assert not bad.ok and "broken.bvh" in bad.error
+
+
+def test_core_batch_and_writers_never_import_bpy():
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import addon.core.batch, addon.core.writers; "
+            "import scripts.bench.batch_bench; assert 'bpy' not in sys.modules")
+    proc = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
