@@ -144,8 +144,8 @@ def test_bvh_writer_bone_names_and_units(tmp_path, synthetic_walk):
     from addon.core.readers import read_take
 
     mapping = tmp_path / "m.json"
-    mapping.write_text(json.dumps(bvh_writer.readback_mapping(names)))
-    back = read_take(path, mapping=mapping, units="m")
+    mapping.write_text(json.dumps(bvh_writer.readback_mapping(names, units)))  # one file: names and units
+    back = read_take(path, mapping=mapping)
     np.testing.assert_allclose(back.root_pos_m, synthetic_walk.root_pos_m[:10], atol=1e-6)
     names_file.write_text(json.dumps({"Pelvis": "same", "L5": "same"}))
     with pytest.raises(ValueError, match="used for both"):

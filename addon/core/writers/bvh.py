@@ -14,10 +14,10 @@ The file is what animation tools expect:
 * **Units**: centimetres by default (``units="m"``, ``"mm"``, … or metres per unit).
 * **Names**: MVN segment names by default, or a mapping ``{segment: joint name}`` (see :func:`bone_names`).
 
-Read back with :func:`..readers.read_take` (``mapping=readback_mapping(names)``, ``units=`` until the
-reader knows the MVN-names convention) it gives the same segment orientations wherever the body's
-first-child offsets point along :data:`..body.TPOSE_DIRECTIONS` (every body a reader produced; the
-default body's shoulders are the exception, see ``docs/batch.md``).
+Read back with :func:`..readers.read_take` (``mapping=readback_mapping(names, units)`` until the
+reader knows the MVN-names convention) it gives the same joint positions and segment orientations,
+except for the default body's shoulders (its upper-arm offset is 14.3° off their
+:data:`..body.TPOSE_DIRECTIONS`, see ``docs/batch.md``).
 """
 from __future__ import annotations
 
@@ -128,12 +128,14 @@ def bone_names(path: str | Path) -> tuple[dict[str, str], str | float | None]:
     return check_names(table, path), units
 
 
-def readback_mapping(names: Mapping[str, str] | None = None) -> dict[str, str]:
-    """The reader mapping (``read_take(bvh, mapping=..., units="cm")``) for a file written with ``names``.
+def readback_mapping(names: Mapping[str, str] | None = None, units: str | float | None = None) -> dict:
+    """The reader mapping (``read_take(bvh, mapping=...)``) for a file written with ``names`` (and ``units``).
 
-    Units are passed to the reader separately: its mapping check currently rejects a ``units`` key.
+    Save it as JSON to get a mapping file; without ``units`` pass ``units=`` to the reader.
     """
-    return check_names(names)
+    out: dict = {} if units is None else {"units": units}
+    out.update(check_names(names))
+    return out
 
 
 def _tidy(a: np.ndarray) -> np.ndarray:
