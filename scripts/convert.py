@@ -82,6 +82,11 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
         except ValueError as exc:  # TakeError names the file
             parser.error(f"--bone-names: {exc}")
         bvh_units = units if units is not None else "cm"
+    import importlib.util
+
+    if importlib.util.find_spec("onnxruntime") is None:
+        parser.error("onnxruntime is not installed in this Python (inside Blender: install the SparsePose "
+                     "extension, whose wheels provide it; or run with the project's .venv/bin/python)")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out}: exists and is not a folder")
