@@ -162,7 +162,7 @@ def main(argv: list[str]) -> int:
     if failed and len(results) > 1:
         print(f"convert.py: {len(failed)} of {len(results)} takes failed:", file=sys.stderr)
         for r in failed:
-            print(f"  {r.source}: {r.error}", file=sys.stderr)
+            print(f"  {r.error}" if r.error and r.source in r.error else f"  {r.source}: {r.error}", file=sys.stderr)
     if not args.quiet:
         print(batch.summary_line(results, seconds, options.out_dir), flush=True)
     return batch.exit_code(results)
