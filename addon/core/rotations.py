@@ -32,17 +32,25 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a ⊗ b`` of ``[..., 4]`` arrays (broadcasting)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        (
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ),
-        axis=-1,
-    )
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of ``[..., 3]`` arrays (broadcasting); cheaper than ``np.cross`` on small arrays."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def conjugate(q: np.ndarray) -> np.ndarray:
@@ -60,8 +68,8 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     u = q[..., 1:]
     w = q[..., :1]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def exp(rotvec: np.ndarray) -> np.ndarray:
@@ -133,28 +141,48 @@ def canonical(q: np.ndarray) -> np.ndarray:
 def to_matrix(q: np.ndarray) -> np.ndarray:
     """Unit quaternions ``[..., 4]`` → rotation matrices ``[..., 3, 3]``."""
     q = np.asarray(q, dtype=float)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    m = np.stack(
-        (
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ),
-        axis=-1,
-    )
-    return m.reshape(q.shape[:-1] + (3, 3))
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    m = np.empty(q.shape[:-1] + (3, 3))
+    m[..., 0, 0] = 1 - 2 * (yy + zz)
+    m[..., 0, 1] = 2 * (xy - wz)
+    m[..., 0, 2] = 2 * (xz + wy)
+    m[..., 1, 0] = 2 * (xy + wz)
+    m[..., 1, 1] = 1 - 2 * (xx + zz)
+    m[..., 1, 2] = 2 * (yz - wx)
+    m[..., 2, 0] = 2 * (xz - wy)
+    m[..., 2, 1] = 2 * (yz + wx)
+    m[..., 2, 2] = 1 - 2 * (xx + yy)
+    return m
 
 
 def from_matrix(m: np.ndarray) -> np.ndarray:
     """Rotation matrices ``[..., 3, 3]`` → unit quaternions ``[..., 4]`` with ``w ≥ 0``.
 
-    Shepperd's method, branch-free: every candidate is computed and the most
-    stable one is picked per element.
+    Branch-free: each component's magnitude from the diagonal, its sign from the
+    antisymmetric part (relative to w). Components near zero are accurate to about
+    the square root of the matrix's rounding error (~1e-8 for float64).
     """
     m = np.asarray(m, dtype=float)
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    q = np.empty(m.shape[:-2] + (4,))
+    q[..., 0] = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + m00 + m11 + m22))
+    q[..., 1] = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 + m00 - m11 - m22)), m[..., 2, 1] - m[..., 1, 2])
+    q[..., 2] = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 - m00 + m11 - m22)), m[..., 0, 2] - m[..., 2, 0])
+    q[..., 3] = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 - m00 - m11 + m22)), m[..., 1, 0] - m[..., 0, 1])
+    # Near a half turn (w ≈ 0) the antisymmetric part vanishes: Shepperd's method for those.
+    half_turn = q[..., 0] < 1e-3
+    if np.any(half_turn):
+        q[half_turn] = _shepperd(m[half_turn])
+    return canonical(normalize(q))
+
+
+def _shepperd(m: np.ndarray) -> np.ndarray:
+    """Shepperd's method for ``[N, 3, 3]``: the largest of (trace, m00, m11, m22) picks the stable formula."""
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
     cands = np.stack(
         (
             np.stack((1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01), -1),
@@ -162,12 +190,10 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
             np.stack((m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21), -1),
             np.stack((m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22), -1),
         ),
-        axis=-2,
+        axis=1,
     )
-    diag = np.stack((m00 + m11 + m22, m00, m11, m22), -1)
-    best = np.argmax(diag, axis=-1)
-    q = np.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
-    return canonical(normalize(q))
+    best = np.argmax(np.stack((m00 + m11 + m22, m00, m11, m22), -1), axis=-1)
+    return cands[np.arange(m.shape[0]), best]
 
 
 def to_6d(q: np.ndarray) -> np.ndarray:
@@ -183,7 +209,7 @@ def matrix_from_6d(d6: np.ndarray) -> np.ndarray:
     x = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), _EPS)
     b = b - np.sum(x * b, axis=-1, keepdims=True) * x
     y = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), _EPS)
-    z = np.cross(x, y)
+    z = cross(x, y)
     return np.stack((x, y, z), axis=-1)
 
 
@@ -224,4 +250,4 @@ def frame_from_vectors(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray
     b = np.asarray(secondary, dtype=float)
     b = b - np.sum(a * b, axis=-1, keepdims=True) * a
     b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), _EPS)
-    return np.stack((a, b, np.cross(a, b)), axis=-1)
+    return np.stack((a, b, cross(a, b)), axis=-1)

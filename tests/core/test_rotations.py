@@ -95,3 +95,13 @@ def test_batched_shapes(shape):
     assert rot.to_matrix(q).shape == shape[:-1] + (3, 3)
     assert rot.log(q).shape == shape[:-1] + (3,)
     assert rot.to_6d(q).shape == shape[:-1] + (6,)
+
+
+def test_from_matrix_near_and_at_half_turns():
+    rng = np.random.default_rng(9)
+    axes = rng.standard_normal((50, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    for angle in (np.pi, np.pi - 1e-4, np.pi - 1e-2):
+        q = rot.from_axis_angle(axes, np.full(50, angle))
+        back = rot.from_matrix(rot.to_matrix(q))
+        np.testing.assert_allclose(rot.angle_between(back, q), 0.0, atol=1e-6)
