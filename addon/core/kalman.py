@@ -805,10 +805,8 @@ def rts_smooth(
     else:
         qfc, qpc, omc = (np.ascontiguousarray(np.moveaxis(a, -1, 0)) for a in (result.quats, result.quats_pred, result.omega))
     dt_ = result.dt
-    out = np.empty((F, K, 4))
-    out[F - 1] = result.quats[F - 1]
     if F == 1:
-        return out
+        return np.ascontiguousarray(result.quats)
     T = result.P[0].shape[0]
     full = T == F  # time-varying covariances: C from the rows each step needs (no [F, K, 3] temporaries)
     if full:
@@ -818,7 +816,9 @@ def rts_smooth(
         C_ss = [c[:, T - 1][:, None, :] for c in C]
     k0, k1 = result.gains
     plan = plan_blocks(F - 1, warmup_frames(float(closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0)).max())), n_blocks)
-    outs = np.empty((4, plan.n_pad, K))
+    # written in place, frame t at row t; steps in the padding (t < 0) land in rows ≥ F (negative index)
+    out = np.empty((plan.n_pad + 1, K, 4))
+    out[F - 1] = result.quats[F - 1]
     top = F - 2
 
     def step(s: State, idx: np.ndarray, wr) -> State:
@@ -840,8 +840,7 @@ def rts_smooth(
         e = qexp_c(*(c00[i] * dth[i] + c01[i] * dv[i] for i in range(3)))
         b = np.take(qfc, t, axis=1)
         qs = qmul_c((b[0], b[1], b[2], b[3]), e)
-        for c in range(4):
-            outs[c, wr] = qs[c]
+        out[top - idx] = np.stack(qs, axis=-1)
         return qs + tuple(v[i] + c10[i] * dth[i] + c11[i] * dv[i] for i in range(3))
 
     def guess(idx: np.ndarray) -> State:
@@ -852,8 +851,7 @@ def rts_smooth(
 
     init = tuple(qfc[i, F - 1][None] for i in range(4)) + tuple(omc[i, F - 1][None] * dt_ for i in range(3))
     run_blocked(plan, step, init, guess, _state_dist)
-    out[: F - 1] = np.moveaxis(outs[:, F - 2 :: -1], 0, -1)
-    return out
+    return out[:F]
 
 
 def _exp_s(x: float, y: float, z: float) -> tuple:
