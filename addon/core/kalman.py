@@ -472,8 +472,9 @@ def block_signs(plan: BlockPlan, start_q: tuple, end_q: tuple) -> np.ndarray | N
     return np.concatenate((np.ones_like(s[:1]), s), axis=0)
 
 
-def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.ndarray) -> None:
-    """Multiply, in place, each block's kept rows of component arrays ``[C, n_pad, K]`` by its sign ``[K]``."""
+def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.ndarray, rows_first: bool = False) -> None:
+    """Multiply, in place, each block's kept rows by its sign ``[K]``: arrays are components
+    ``[C, n_pad, K]``, or ``[n_pad, K, C]`` with ``rows_first``."""
     if signs is None:
         return
     for b in range(1, plan.blocks):
@@ -481,7 +482,10 @@ def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.nda
             continue
         a0, a1 = plan.kept(b)
         for a in arrays:
-            a[:, a0:a1] *= signs[b]
+            if rows_first:
+                a[a0:a1] *= signs[b][:, None]
+            else:
+                a[:, a0:a1] *= signs[b]
 
 
 # --------------------------------------------------------------------------- covariances

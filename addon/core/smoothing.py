@@ -202,15 +202,14 @@ def _run_recursive(zin: np.ndarray, ok: np.ndarray, kind: str, consts: tuple, ra
     gp[:F] = g
     fp = np.zeros((n_pad, K))
     fp[:F] = first
-    outq = np.empty((4, n_pad, K))
+    outq = np.empty((n_pad, K, 4))
     if kind == "ema":
         alpha = consts[0]
         ap = gp * alpha + fp
 
         def step(s, idx, wr):
             x = _ema_step(s, tuple(np.take(yc, idx, axis=1)), ap[idx])
-            for c in range(4):
-                outq[c, wr] = x[c]
+            outq[idx] = np.stack(x, axis=-1)
             return x
 
         def guess(idx):
@@ -223,8 +222,7 @@ def _run_recursive(zin: np.ndarray, ok: np.ndarray, kind: str, consts: tuple, ra
 
         def step(s, idx, wr):
             x, d = _one_euro_step(s[:4], s[4:], tuple(np.take(yc, idx, axis=1)), gp[idx], fp[idx], consts)
-            for c in range(4):
-                outq[c, wr] = x[c]
+            outq[idx] = np.stack(x, axis=-1)
             return x + d
 
         def guess(idx):
@@ -237,8 +235,8 @@ def _run_recursive(zin: np.ndarray, ok: np.ndarray, kind: str, consts: tuple, ra
 
         one, zero = np.ones((1, K)), np.zeros((1, K))
         info = kf.run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, dist)
-    kf.apply_block_signs(plan, kf.block_signs(plan, info["start"][:4], info["end"][:4]), outq)
-    return np.ascontiguousarray(np.moveaxis(outq[:, :F], 0, -1))
+    kf.apply_block_signs(plan, kf.block_signs(plan, info["start"][:4], info["end"][:4]), outq, rows_first=True)
+    return outq[:F]
 
 
 def _one_euro_consts(strength: float, fps: float) -> tuple[tuple, float]:
