@@ -80,6 +80,7 @@ def bench_offline(quats, params, fps: float = 60.0, q_scale: float = 0.3, repeat
     holder = {}
 
     def forward():
+        holder.clear()  # free the previous result first: the same memory footprint as one run
         holder["r"] = kf.kalman_filter(quats, params, dt, q_scale=q_scale)
 
     def both():
