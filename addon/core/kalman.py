@@ -136,6 +136,15 @@ def estimate_sigma_a2(ref_quats: np.ndarray | Sequence[np.ndarray], fps: float) 
     return np.maximum(np.var(np.concatenate(acc, axis=0), axis=0), 1e-12)
 
 
+def estimate_var_ref(net_variance: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+    """``[K, 3]`` mean of the network's own variance estimate (``[F, K, 3]`` or a list of takes), rad²:
+    :attr:`FilterParams.var_ref`, the normaliser of the confidence-weighted R."""
+    v = np.concatenate([a.reshape(-1, a.shape[-2], 3) for a in _as_take_list(net_variance)], axis=0)
+    if v.shape[0] == 0:
+        raise ValueError("estimate_var_ref needs at least one frame")
+    return np.maximum(np.nanmean(v, axis=0), 1e-12)
+
+
 def process_noise(params: FilterParams, dt: float, q_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(q00, q01, q11)`` of Q, ``[K, 3]`` each, in per-frame units (angle rad, velocity rad/frame)."""
     q = params.sigma_a2 * (float(q_scale) * dt**4)

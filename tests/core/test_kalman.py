@@ -212,6 +212,8 @@ def test_estimate_r_var_and_sigma_a2_recover_known_values():
     assert kf.estimate_sigma_a2([q[:2], q[2:]], FPS).shape == (K, 3)  # a too-short take adds nothing
     with pytest.raises(ValueError):
         kf.estimate_sigma_a2([q[:2]], FPS)
+    var = rng.uniform(0.5, 1.5, size=(100, K, 3))
+    np.testing.assert_allclose(kf.estimate_var_ref([var[:30], var[30:]]), var.mean(axis=0))
 
 
 def test_filter_params_round_trip_through_json():
