@@ -10,8 +10,13 @@ config keys:
     window: past frame offsets at 60 Hz, e.g. ``[0]`` or ``[0, 2, 4, 6, 8]``.
     gravity: also feed the gravity direction in the pelvis frame (3 numbers, current frame).
     output: ``"quat"`` (4 per segment) or ``"6d"`` (6 per segment).
-    predicted_segments: indices of the segments the network outputs.
+    predicted_segments: indices of the segments the network outputs as rotations.
     override_sensor_segments: use the measured limb-sensor orientations for their own segments.
+    hinge_knees: the network outputs each knee's flexion angle (rad) instead of the upper
+        leg's rotation; the upper leg is the measured lower leg turned back about the knee's
+        hinge axis (the lower leg's +X): ``q_upper = q_lower ⊗ Rx(−θ)``. On every rig in the
+        data this hinge model puts the knee within 2.4 mm of the true one (residual < 1°),
+        so the network has one number to get right per knee instead of a free rotation.
 """
 from __future__ import annotations
 
@@ -21,6 +26,10 @@ from . import body
 from . import rotations as rot
 
 LIMB_COLUMNS = np.array([body.SENSORS.index(s) for s in body.LIMB_SENSORS])  # columns 1..4 of [F, 5, 4]
+#: (upper leg segment, its lower leg's column in the pelvis-relative limbs [F, 4, 4]) per knee.
+KNEE_HINGES = ((body.INDEX["LeftUpperLeg"], body.LIMB_SENSORS.index("LeftLowerLeg")),
+               (body.INDEX["RightUpperLeg"], body.LIMB_SENSORS.index("RightLowerLeg")))
+_HINGE_AXIS = np.array([1.0, 0.0, 0.0])
 
 
 def relative_limbs(sensor_quats: np.ndarray, pelvis_relative: bool = False) -> np.ndarray:
@@ -88,17 +97,35 @@ def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, p
     return np.concatenate(parts, axis=1).astype(np.float32), ok
 
 
+def n_hinges(config: dict) -> int:
+    return len(KNEE_HINGES) if config.get("hinge_knees") else 0
+
+
 def output_size(config: dict) -> int:
     per = 4 if config["output"] == "quat" else 6
-    return per * len(config["predicted_segments"])
+    return per * len(config["predicted_segments"]) + n_hinges(config)
+
+
+def knee_angles(rel_segments: np.ndarray) -> np.ndarray:
+    """Knee flexion ``[F, 2]`` (rad, left then right) of the hinge model from ``[F, 23, 4]``."""
+    out = []
+    for upper, _ in KNEE_HINGES:
+        lower = body.INDEX[body.SEGMENTS[upper].replace("Upper", "Lower")]
+        r = rot.canonical(rot.multiply(rot.conjugate(rel_segments[:, lower]), rel_segments[:, upper]))
+        out.append(-2.0 * np.arctan2(np.sum(r[:, 1:] * _HINGE_AXIS, axis=-1), r[:, 0]))
+    return np.stack(out, axis=1)
 
 
 def encode_targets(rel_segments: np.ndarray, config: dict) -> np.ndarray:
     """Training targets ``[F, D_out]`` from pelvis-relative segment orientations ``[F, 23, 4]``."""
     q = rel_segments[:, config["predicted_segments"]]
     if config["output"] == "quat":
-        return rot.canonical(q).reshape(q.shape[0], -1)
-    return rot.to_6d(q).reshape(q.shape[0], -1)
+        y = rot.canonical(q).reshape(q.shape[0], -1)
+    else:
+        y = rot.to_6d(q).reshape(q.shape[0], -1)
+    if config.get("hinge_knees"):
+        y = np.concatenate((y, knee_angles(rel_segments)), axis=1)
+    return y
 
 
 def decode_output(y: np.ndarray, rel_limbs: np.ndarray, config: dict) -> np.ndarray:
@@ -109,11 +136,17 @@ def decode_output(y: np.ndarray, rel_limbs: np.ndarray, config: dict) -> np.ndar
     """
     f = y.shape[0]
     seg = np.asarray(config["predicted_segments"])
+    k = n_hinges(config)
+    rot_part = y[:, :y.shape[1] - k] if k else y
     out = rot.identity((f, body.N_SEGMENTS))
     if config["output"] == "quat":
-        out[:, seg] = rot.normalize(y.reshape(f, len(seg), 4).astype(float))
+        out[:, seg] = rot.normalize(rot_part.reshape(f, len(seg), 4).astype(float))
     else:
-        out[:, seg] = rot.from_6d(y.reshape(f, len(seg), 6).astype(float))
+        out[:, seg] = rot.from_6d(rot_part.reshape(f, len(seg), 6).astype(float))
     if config.get("override_sensor_segments"):
         out[:, body.SENSOR_SEGMENTS[1:]] = rel_limbs
+    if k:
+        theta = y[:, -k:].astype(float)
+        for i, (upper, col) in enumerate(KNEE_HINGES):
+            out[:, upper] = rot.multiply(rel_limbs[:, col], rot.from_axis_angle(_HINGE_AXIS, -theta[:, i]))
     return out

@@ -86,8 +86,12 @@ class Model:
         if log_var is None:
             return None
         seg = np.asarray(self.config["predicted_segments"])
+        k = features.n_hinges(self.config)
+        v = np.exp(log_var.astype(float)) * float(self.meta.get("variance_scale", 1.0))
         var = np.full((n, body.N_SEGMENTS, 3), 1e-6)
-        var[:, seg] = np.exp(log_var.reshape(n, len(seg), 3).astype(float)) * float(self.meta.get("variance_scale", 1.0))
+        var[:, seg] = v[:, :3 * len(seg)].reshape(n, len(seg), 3)
+        for i, (upper, _) in enumerate(features.KNEE_HINGES[:k]):
+            var[:, upper] = v[:, 3 * len(seg) + i, None]  # the knee angle's variance on every axis
         return var
 
     def predict(self, sensor_quats: np.ndarray, valid: np.ndarray | None = None, pelvis_relative: bool = False,

@@ -18,6 +18,7 @@ from .export_onnx import export
 from .mlp import MLP, train_log_variance, train_mse
 
 _NOT_PREDICTED = {body.INDEX["Pelvis"], *[int(i) for i in body.SENSOR_SEGMENTS[1:]]}
+_THIGHS = {body.INDEX["LeftUpperLeg"], body.INDEX["RightUpperLeg"]}
 CONFIGS: dict[str, dict] = {
     "paper": {
         "config": {"input": "quat", "window": [0], "gravity": False, "output": "quat",
@@ -27,25 +28,27 @@ CONFIGS: dict[str, dict] = {
     },
     "default": {
         "config": {"input": "rotmat", "window": [0, 2, 4, 6, 8], "gravity": True, "output": "6d",
-                   "predicted_segments": [i for i in range(body.N_SEGMENTS) if i not in _NOT_PREDICTED],
-                   "override_sensor_segments": True},
+                   "predicted_segments": [i for i in range(body.N_SEGMENTS) if i not in _NOT_PREDICTED | _THIGHS],
+                   "override_sensor_segments": True, "hinge_knees": True},
         "hidden": [256, 256], "epochs": 60, "mirror": True, "noise": True, "variance_head": True,
         "lr": 2e-3,
     },
 }
 #: Weight of each segment's outputs in the loss: the SIP segments decide the knee and elbow positions.
 SEGMENT_WEIGHT = {"LeftUpperLeg": 4.0, "RightUpperLeg": 4.0, "LeftUpperArm": 2.0, "RightUpperArm": 2.0}
+#: Weight of a knee-angle output (rad²) against a 6D component: an angle error δ costs ~δ²/3 per 6D component.
+KNEE_ANGLE_WEIGHT = 12.0
 STRENGTH_GRID = np.round(np.linspace(0.0, 1.0, 21), 3)
 #: The sensor noise used for augmentation and for the "noisy" evaluation (method.md §4).
 NOISE = sensors.NoiseModel()
 
 
-def augment(arrays: dataset.Arrays, rng: np.random.Generator) -> np.ndarray:
+def augment(arrays: dataset.Arrays, rng: np.random.Generator, noise: sensors.NoiseModel | None = None) -> np.ndarray:
     """One random realisation of the sensor-noise model for every take, ``[N, 5, 4]``.
 
     Dropouts are left out here: training sees every frame; gaps are the filter's job.
     """
-    noise = replace(NOISE, dropout=0.0)
+    noise = replace(noise or NOISE, dropout=0.0)
     out = []
     for a, b in zip(arrays.starts[:-1], arrays.starts[1:]):
         q, _ = sensors.apply_noise(arrays.sensors[a:b], dataset.FPS, noise, seed=int(rng.integers(1 << 31)))
@@ -55,17 +58,22 @@ def augment(arrays: dataset.Arrays, rng: np.random.Generator) -> np.ndarray:
 
 def _weights(config: dict) -> np.ndarray:
     per = 4 if config["output"] == "quat" else 6
-    w = np.concatenate([np.full(per, SEGMENT_WEIGHT.get(body.SEGMENTS[s], 1.0)) for s in config["predicted_segments"]])
+    w = np.concatenate([np.full(per, SEGMENT_WEIGHT.get(body.SEGMENTS[s], 1.0)) for s in config["predicted_segments"]]
+                       + [np.full(features.n_hinges(config), KNEE_ANGLE_WEIGHT)])
     return w / w.mean()
 
 
 def _residual_sq(net: MLP, x: np.ndarray, arrays: dataset.Arrays, config: dict, mean, std, sens) -> np.ndarray:
-    """Squared rotation-vector error of every predicted segment and axis ``[N, S·3]`` (rad²)."""
+    """Squared error of every output group ``[N, S·3 + hinges]`` (rad²): rotation vectors, then knee angles."""
     y = net.forward((x - mean) / std)
     rel = features.decode_output(y, features.relative_limbs(sens), config)
     seg = config["predicted_segments"]
     r = rot.log(rot.multiply(rot.conjugate(arrays.rel_gt[:, seg]), rel[:, seg]))
-    return (r * r).reshape(r.shape[0], -1).astype(np.float32)
+    parts = [(r * r).reshape(r.shape[0], -1)]
+    k = features.n_hinges(config)
+    if k:
+        parts.append((y[:, -k:] - features.knee_angles(arrays.rel_gt)) ** 2)
+    return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 def _score_grid(model: Model, takes, noisy: bool, seed: int, grid: dict[str, list[float]]) -> dict:
@@ -120,14 +128,16 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
     std = np.maximum(x_clean.std(0), 1e-3)
 
     def x_epoch(ep: int) -> np.ndarray:
-        x = dataset.take_features(tr, cfg, augment(tr, rng)) if spec["noise"] and ep % 2 == 1 else x_clean
+        aug = spec.get("augment_noise")
+        x = dataset.take_features(tr, cfg, augment(tr, rng, aug)) if spec["noise"] and ep % 2 == 1 else x_clean
         return (x - mean) / std
 
     sizes = [x_clean.shape[1], *spec["hidden"], y.shape[1]]
     net = MLP.init(sizes, rng)
     n_epochs = epochs or spec["epochs"]
     log(f"training {name}: {sizes}, {tr.sensors.shape[0]} frames, {n_epochs} epochs")
-    losses = train_mse(net, x_epoch, y, _weights(cfg), n_epochs, rng, lr=spec["lr"], log=log)
+    losses = train_mse(net, x_epoch, y, _weights(cfg), n_epochs, rng, lr=spec["lr"],
+                       weight_decay=spec.get("weight_decay", 1e-4), log=log)
 
     var_head = None
     variance_scale = 1.0
@@ -168,13 +178,21 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
         export(tmp_model, net, mean, std, var_head)
         tmp_model.with_suffix(".json").write_text(json.dumps(meta))
         model = Model.load(tmp_model)
+        if model.has_variance:  # the confidence modes' normaliser: the network's mean variance on validation
+            var_va = [model.predict(*evaluation.with_sensors(t, NOISE, seed + 500 + i).sensors()).variance
+                      for i, t in enumerate(takes["validation"])]
+            params.var_ref = kalman.estimate_var_ref(var_va)
+            meta["filter"] = params.to_dict()
+            tmp_model.with_suffix(".json").write_text(json.dumps(meta))
+            model = Model.load(tmp_model)
         grid = {m: list(STRENGTH_GRID) for m in smoothing.MODES if m != "none"}
         grid["none"] = [0.0]
         val_scores = _score_grid(model, takes["validation"], noisy=spec["noise"], seed=seed + 1000, grid=grid)
         meta["smoothing_defaults"] = tune_strengths(val_scores)
         log(f"tuned strengths on validation: {meta['smoothing_defaults']}")
         chosen = {m: [s] for m, s in meta["smoothing_defaults"].items()}
-        meta["metrics"] = {}
+        meta["metrics"] = {"validation_clean": {m: val_scores[(m, s)] for m, s in meta["smoothing_defaults"].items()
+                                                 if (m, s) in val_scores}}
         for noisy in (False, True):
             sc = _score_grid(model, takes["test"], noisy=noisy, seed=seed + 2000, grid=chosen)
             meta["metrics"]["noisy" if noisy else "clean"] = {m: v for (m, _), v in sc.items()}

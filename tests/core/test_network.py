@@ -18,8 +18,8 @@ def tiny_model(tmp_path, name="default", variance=True):
     d_in = features.window_features(np.tile(rot.identity((1, 5)), (3, 1, 1)), np.ones((3, 5), bool), cfg)[0].shape[1]
     net = MLP.init([d_in, 16, features.output_size(cfg)], rng)
     net.W[-1] *= 10
-    head = (rng.standard_normal((16, 3 * len(cfg["predicted_segments"]))).astype(np.float32) * 0.1,
-            np.full(3 * len(cfg["predicted_segments"]), -4.0, np.float32)) if variance else None
+    n_var = 3 * len(cfg["predicted_segments"]) + features.n_hinges(cfg)
+    head = (rng.standard_normal((16, n_var)).astype(np.float32) * 0.1, np.full(n_var, -4.0, np.float32)) if variance else None
     path = tmp_path / f"{name}.onnx"
     export(path, net, np.zeros(d_in, np.float32), np.ones(d_in, np.float32), head)
     meta = {"config": cfg, "fps": 60.0, "variance_scale": 1.0,
@@ -67,6 +67,20 @@ def test_sensor_segments_are_overridden_by_the_measurement(tmp_path):
     out = model.predict(q, valid)
     rel = body.relative_to_pelvis(q[:, 1:], q[:, 0])
     np.testing.assert_allclose(rot.canonical(out.rel_quats[:, body.SENSOR_SEGMENTS[1:]]), rot.canonical(rel), atol=1e-9)
+
+
+def test_knee_hinge_decodes_the_upper_leg_from_the_lower_leg_and_the_angle():
+    take = synthetic.walking_take(1.0)
+    q = take.segment_quats
+    rel = body.relative_to_pelvis(q, q[:, 0])
+    cfg = CONFIGS["default"]["config"]
+    y = features.encode_targets(rel, cfg)
+    theta = features.knee_angles(rel)
+    assert theta.shape == (60, 2) and (theta > 0).all()          # the synthetic walk always bends its knees
+    back = features.decode_output(y, rel[:, body.SENSOR_SEGMENTS[1:]], cfg)
+    for seg in ("LeftUpperLeg", "RightUpperLeg", "T8", "LeftUpperArm"):
+        i = body.INDEX[seg]
+        np.testing.assert_allclose(rot.angle_between(back[:, i], rel[:, i]), 0.0, atol=1e-6)
 
 
 def test_shipped_model_loads_and_gives_finite_unit_outputs():
