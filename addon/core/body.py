@@ -83,9 +83,9 @@ def default_offsets(height_m: float = DEFAULT_HEIGHT_M) -> np.ndarray:
     off = {
         "L5": (0, 0, 0.045), "L3": (0, 0, 0.055), "T12": (0, 0, 0.055), "T8": (0, 0, 0.055),
         "Neck": (0, 0, 0.078), "Head": (0, 0, 0.060),
-        "RightShoulder": (-0.020, 0, 0.050), "LeftShoulder": (0.020, 0, 0.050),
-        "RightUpperArm": (-(half_shoulder / h - 0.020), 0, 0.028),
-        "LeftUpperArm": (half_shoulder / h - 0.020, 0, 0.028),
+        "RightShoulder": (-0.020, 0, 0.078), "LeftShoulder": (0.020, 0, 0.078),
+        "RightUpperArm": (-(half_shoulder / h - 0.020), 0, 0),
+        "LeftUpperArm": (half_shoulder / h - 0.020, 0, 0),
         "RightForeArm": (-0.186, 0, 0), "LeftForeArm": (0.186, 0, 0),
         "RightHand": (-0.146, 0, 0), "LeftHand": (0.146, 0, 0),
         "RightUpperLeg": (-half_hip / h, 0, 0), "LeftUpperLeg": (half_hip / h, 0, 0),

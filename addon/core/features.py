@@ -7,7 +7,8 @@ drift apart.
 
 config keys:
     input: ``"quat"`` (4 numbers per limb sensor, w ≥ 0) or ``"rotmat"`` (9 numbers).
-    window: past frame offsets at 60 Hz, e.g. ``[0]`` or ``[0, 2, 4, 6, 8]``.
+    window: frame offsets into the past at 60 Hz, e.g. ``[0]`` or ``[0, 2, 4, 6, 8]``; negative
+        offsets look ahead and make the model offline-only (no streaming).
     gravity: also feed the gravity direction in the pelvis frame (3 numbers, current frame).
     output: ``"quat"`` (4 per segment) or ``"6d"`` (6 per segment).
     predicted_segments: indices of the segments the network outputs as rotations.
@@ -88,8 +89,8 @@ def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, p
     rel = relative_limbs(sq, pelvis_relative)
     per_frame = frame_vectors(rel, config)
     parts = []
-    for lag in config["window"]:
-        idx = np.maximum(np.arange(f) - int(lag), 0)
+    for lag in config["window"]:  # a negative lag looks ahead (offline-only models)
+        idx = np.clip(np.arange(f) - int(lag), 0, max(f - 1, 0))
         parts.append(per_frame[idx])
     if config.get("gravity"):
         g = np.tile([0.0, 0.0, 1.0], (f, 1)) if pelvis_relative else gravity_in_pelvis(sq[:, 0])

@@ -127,6 +127,8 @@ class NetworkStream:
         self.pelvis_relative = pelvis_relative
         cfg = model.config
         self._lags = [int(l) for l in cfg["window"]]
+        if min(self._lags) < 0:
+            raise ValueError(f"{model.path.name} looks ahead (window {cfg['window']}): it is offline-only and cannot stream")
         self._history: np.ndarray | None = None  # [max_lag + 1, D1] ring of per-frame vectors
         self._pos = 0
         self._last = None

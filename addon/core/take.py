@@ -145,7 +145,8 @@ def resample(take: Take, fps: float) -> Take:
     t_src = np.asarray(t_src, dtype=float) - float(t_src[0])
     if n < 2:
         return replace(take, fps=float(fps), time_s=None)
-    t_dst = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / fps)
+    # a last sample within a thousandth of a frame of the end still counts (CSV times are rounded)
+    t_dst = np.minimum(np.arange(int(np.floor(t_src[-1] * fps + 1e-3)) + 1) / fps, t_src[-1])
     i1 = np.clip(np.searchsorted(t_src, t_dst, side="right"), 1, n - 1)
     i0 = i1 - 1
     span = np.maximum(t_src[i1] - t_src[i0], 1e-12)

@@ -15,7 +15,8 @@ def collect_files(paths: list[Path], full_body_only: bool = False) -> list[Path]
     found: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            found += [f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in exts]
+            found += [f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in exts
+                      and (f.suffix.lower() != ".csv" or is_recording_csv(f))]
         elif p.exists():
             found.append(p)
         else:
@@ -27,3 +28,15 @@ def collect_files(paths: list[Path], full_body_only: bool = False) -> list[Path]
             seen.add(r)
             out.append(f)
     return out
+
+
+def is_recording_csv(path: Path) -> bool:
+    """True when a CSV's header starts with ``time`` (a four-sensor recording), so a folder's
+    other spreadsheets (e.g. a take list) are not taken for recordings. Files named
+    explicitly are always tried, and get the reader's error if they are not recordings."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            head = fh.readline().strip().lstrip("\ufeff").lower()
+    except OSError:
+        return False
+    return head.split(",", 1)[0].strip() == "time"

@@ -113,6 +113,12 @@ CONVENTIONS: dict[str, dict] = {
         # MVN's BVH export writes its T-pose over frame 0 (checked against the MVNX of the same take).
         "units_m": 0.01, "drop_first_frame": "auto",
     },
+    "sparsepose_mvn": {
+        "label": "SparsePose BVH export (MVN segment names; zero pose = the MVN T-pose)",
+        "signature": body.SEGMENTS,
+        "map": {s: s for s in body.SEGMENTS},
+        "units_m": 0.01, "drop_first_frame": False,
+    },
     "cmu_asf": {
         "label": "CMU / HDM05 ASF skeleton",
         "signature": ("root", "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head", "lclavicle",
