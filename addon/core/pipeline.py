@@ -21,8 +21,8 @@ class Estimate:
 
     take: the input take at the model's frame rate.
     network: the raw network output (kept so re-smoothing never re-reads or re-infers).
-    pelvis_quats: ``[F, 4]`` global pelvis orientation (from the pelvis sensor; identity without one).
-    quats: ``[F, 23, 4]`` global segment orientations after smoothing.
+    pelvis_quats: ``[F, 4]`` global pelvis orientation as measured (the pelvis sensor; identity without one).
+    quats: ``[F, 23, 4]`` global segment orientations after smoothing (the pelvis row is the smoothed sensor).
     root_pos_m: ``[F, 3]`` pelvis position (the reference's when there is one, else a standing height).
     offsets_m: ``[23, 3]`` the body the pose is shown on.
     reference_quats: ``[F, 23, 4]`` the full-body reference, or None.
@@ -107,9 +107,15 @@ def resmooth(est: Estimate, mode: str, strength: float | None = None) -> Estimat
     """Re-run only the smoothing (and the scoring) on the stored network output: the cleanup loop."""
     if strength is None:
         strength = (est.strength_defaults or {}).get(mode, smoothing.DEFAULT_STRENGTH.get(mode, 0.5))
-    rel = smoothing.smooth(est.network.rel_quats, mode, float(strength), est.fps, est.filter_params,
-                           variance=est.network.variance, valid=est.network.valid)
-    quats = body.global_from_pelvis(rel, est.pelvis_quats)
+    # The pelvis row of the network output is the identity (it is the frame of the others); the global
+    # pelvis sensor rides in that row through the same filter, so its noise is smoothed too.
+    z = est.network.rel_quats.copy()
+    z[:, 0] = est.pelvis_quats
+    out_z = smoothing.smooth(z, mode, float(strength), est.fps, est.filter_params,
+                             variance=est.network.variance, valid=est.network.valid)
+    pelvis = out_z[:, 0].copy()
+    out_z[:, 0] = rot.identity()
+    quats = body.global_from_pelvis(out_z, pelvis)
     out = replace(est, quats=quats, mode=mode, strength=float(strength))
     if est.reference_quats is not None:
         offs = est.reference_offsets_m

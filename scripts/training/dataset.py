@@ -17,13 +17,14 @@ FPS = 60.0
 #: subject (and motion) as cmu_iclone/002, so it is in no evaluation split.
 SPLIT = {
     "train": ["cmu_iclone/001", "cmu_iclone/002", "cmu_iclone/005", "deepmimic"],
-    "validation": ["cmu_iclone/003", "cmu_iclone/006"],
-    "test": ["cmu_bvh/3dsmax_friendly", "mvn/test_mocap.mvnx"],
+    "validation": ["cmu_iclone/003"],
+    "test": ["cmu_iclone/006", "cmu_bvh/3dsmax_friendly", "mvn/test_mocap.mvnx"],
 }
 SPLIT_SUBJECTS = {
     "train": "CMU subjects 1, 2, 5 (CC_Base BVH) + DeepMimic humanoid clips (performer unknown)",
-    "validation": "CMU subjects 3 and 6 (CC_Base BVH: walking on uneven terrain, walking, basketball dribbling)",
-    "test": "CMU subject 131 (3dsMax-friendly BVH: 2 walks, 1 hop) + Xsens MVN sample (MVNX, unknown subject)",
+    "validation": "CMU subject 3 (CC_Base BVH: walking on uneven terrain)",
+    "test": "CMU subject 6 (CC_Base BVH: walking, basketball dribbling), CMU subject 131 (3dsMax-friendly BVH: "
+            "Michael-Jackson-styled start-walk-stop x2, hop) + the Xsens MVN sample (MVNX, unknown subject)",
 }
 MOTION_EXTENSIONS = (".bvh", ".mvnx", ".amc", ".txt")
 

@@ -27,7 +27,7 @@ CONFIGS: dict[str, dict] = {
         "lr": 1e-3,
     },
     "default": {
-        "config": {"input": "rotmat", "window": [0, 2, 4, 6, 8], "gravity": True, "output": "6d",
+        "config": {"input": "rotmat", "window": [0], "gravity": True, "output": "6d",
                    "predicted_segments": [i for i in range(body.N_SEGMENTS) if i not in _NOT_PREDICTED | _THIGHS],
                    "override_sensor_segments": True, "hinge_knees": True},
         "hidden": [256, 256], "epochs": 60, "mirror": True, "noise": True, "variance_head": True,
@@ -86,11 +86,12 @@ def _score_grid(model: Model, takes, noisy: bool, seed: int, grid: dict[str, lis
     return out
 
 
-def tune_strengths(scores: dict, jitter_ratio: float = 0.7) -> dict[str, float]:
+def tune_strengths(scores: dict, jitter_ratio: float = 0.6) -> dict[str, float]:
     """Pick each mode's default strength on validation scores.
 
     Smoothers (zero lag): the lowest knee error. Causal filters: the lowest knee error among
-    strengths whose pelvis-frame knee jitter is at most ``jitter_ratio`` × the network's,
+    strengths whose pelvis-frame knee jitter is at most ``jitter_ratio`` × the network's on validation
+    (0.6, a margin under the 0.7 target for unseen subjects),
     else the smoothest.
     """
     net = scores[("none", 0.0)]
@@ -158,6 +159,12 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
     rel_va = features.decode_output(net.forward((x_va - mean) / std), features.relative_limbs(sens_va), cfg)
     r_var = np.maximum(kalman.estimate_r_var(rel_va, va.rel_gt), 1e-6)
     sigma_a2 = kalman.estimate_sigma_a2([tr.rel_gt[a:b] for a, b in zip(tr.starts[:-1], tr.starts[1:])], dataset.FPS)
+    # Row 0 (Pelvis) carries the global pelvis sensor through the filter: its R is the sensor's own
+    # noise (noisy vs clean pelvis on validation), its Q the reference pelvis's global variability.
+    if spec["noise"]:
+        r_var[0] = np.maximum(kalman.estimate_r_var(sens_va[:, None, 0], va.sensors[:, None, 0])[0], 1e-6)
+    sigma_a2[0] = kalman.estimate_sigma_a2([tr.sensors[a:b, None, 0] for a, b in zip(tr.starts[:-1], tr.starts[1:])],
+                                           dataset.FPS)[0]
     params = kalman.FilterParams(r_var=r_var, sigma_a2=np.maximum(sigma_a2, 1e-6))
 
     meta = {

@@ -25,36 +25,16 @@ def run_cli(*args, env: dict | None = None, timeout: float = 300) -> subprocess.
 
 @pytest.fixture(scope="session")
 def model_path(tmp_path_factory) -> Path:
-    """A copy of the shipped model when there is one (a retrain mid-session must not change the numbers
-    between the CLI runs and the in-process estimate), else a tiny random network of the default configuration."""
+    """A copy of the shipped model (a retrain mid-session must not change the numbers between the
+    CLI runs and the in-process estimate)."""
     import shutil
 
     from addon.core.network import DEFAULT_MODEL
 
-    if DEFAULT_MODEL.is_file() and DEFAULT_MODEL.with_suffix(".json").is_file():
-        d = tmp_path_factory.mktemp("model")
-        shutil.copy(DEFAULT_MODEL.with_suffix(".json"), d / "default.json")
-        shutil.copy(DEFAULT_MODEL, d / "default.onnx")
-        return d / "default.onnx"
-    pytest.importorskip("onnx")
-    from addon.core import features
-    from addon.core import rotations as rot
-    from scripts.training.export_onnx import export
-    from scripts.training.mlp import MLP
-    from scripts.training.recipe import CONFIGS
-
-    cfg = CONFIGS["default"]["config"]
-    rng = np.random.default_rng(0)
-    d_in = features.window_features(np.tile(rot.identity((1, 5)), (3, 1, 1)), np.ones((3, 5), bool), cfg)[0].shape[1]
-    net = MLP.init([d_in, 16, features.output_size(cfg)], rng)
-    n_var = 3 * len(cfg["predicted_segments"])
-    head = (rng.standard_normal((16, n_var)).astype(np.float32) * 0.1, np.full(n_var, -4.0, np.float32))
-    path = tmp_path_factory.mktemp("model") / "tiny.onnx"
-    export(path, net, np.zeros(d_in, np.float32), np.ones(d_in, np.float32), head)
-    meta = {"config": cfg, "fps": 60.0, "variance_scale": 1.0,
-            "filter": {"r_var": np.full((23, 3), 1e-3).tolist(), "sigma_a2": np.full((23, 3), 50.0).tolist()}}
-    path.with_suffix(".json").write_text(json.dumps(meta))
-    return path
+    d = tmp_path_factory.mktemp("model")
+    shutil.copy(DEFAULT_MODEL.with_suffix(".json"), d / "default.json")
+    shutil.copy(DEFAULT_MODEL, d / "default.onnx")
+    return d / "default.onnx"
 
 
 @pytest.fixture(scope="session")
