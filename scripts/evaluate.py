@@ -25,6 +25,17 @@ from addon.core.readers.discover import collect_files  # noqa: E402
 COLUMNS = ("knee_error_m", "mpjpe_m", "sip_deg", "angle_deg", "jitter_knee_world", "jitter_knee_pelvis", "lag_frames")
 
 
+def markdown(aggregate: dict) -> str:
+    """The aggregate as a Markdown table (for README)."""
+    cols = ("knee_error_m", "mpjpe_m", "sip_deg", "jitter_knee_pelvis", "jitter_knee_world", "lag_frames")
+    lines = ["| mode | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for label, m in aggregate.items():
+        cells = [f"{m[c]:.3f}" if c.endswith("_m") else f"{m[c]:.1f}" if c in m else "" for c in cols]
+        cells = [(f"{m[c]:.0f}" if c.startswith("jitter") and c in m else v) for c, v in zip(cols, cells)]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def table(aggregate: dict) -> str:
     head = f"{'mode':<14}" + "".join(f"{c:>20}" for c in COLUMNS)
     lines = [head, "-" * len(head)]
@@ -41,12 +52,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plots", type=Path, default=None, help="write a knee-error PNG per take into this folder")
     p.add_argument("--noisy", action="store_true", help="add the realistic sensor-noise model to the virtual sensors")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--asf", type=Path, default=None, help="skeleton for .amc takes without an .asf beside them")
+    p.add_argument("--markdown", action="store_true", help="also print the aggregate as a Markdown table")
     args = p.parse_args(argv)
     model = Model.load(args.model)
     files = collect_files(args.paths, full_body_only=True)
     if not files:
         p.error("no BVH, ASF/AMC or MVNX takes found in " + ", ".join(map(str, args.paths)))
-    takes = [read_take(f) for f in files]
+    takes, failed = [], []
+    for f in files:
+        try:
+            takes.append(read_take(f, asf=args.asf))
+        except Exception as exc:  # noqa: BLE001 - report every unreadable take, score the others
+            failed.append(f)
+            print(f"skipped {exc}", file=sys.stderr)
+    if not takes:
+        print("evaluate.py: no readable takes", file=sys.stderr)
+        return 1
     noise = sensors.NoiseModel() if args.noisy else None
     result, ests = evaluation.evaluate(takes, model, noise=noise, seed=args.seed, keep_estimates=True)
     out = {"model": model.path.name, "fps": model.fps, "noise": noise is not None, **result}
@@ -57,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(takes)} takes, {sum(r['frames'] for r in result['takes'])} frames at {model.fps:g} Hz, model {model.path.name}"
           f"{', noisy sensors' if noise else ''}")
     print(table(result["aggregate"]))
+    if args.markdown:
+        print(markdown(result["aggregate"]))
     if args.plots:
         args.plots.mkdir(parents=True, exist_ok=True)
         for take, est in zip(takes, ests):
@@ -66,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
                       smooth: evaluation.knee_error_series(est[smooth])}
             report.knee_error_plot(args.plots / f"{take.name}.png", model.fps, series, f"{take.name}: knee error")
         print(f"plots in {args.plots}")
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

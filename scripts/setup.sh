@@ -32,8 +32,11 @@ find_python() {
 }
 
 PY="$(find_python "$PYTHON")"
+# run time: numpy onnxruntime pyserial (+ bpy); test and script tools: pytest hypothesis onnx matplotlib
+# (onnx is the trainer's exporter, and the tests build tiny models with it).
 REQS="bpy==${BPY}.* numpy onnxruntime pyserial pytest hypothesis onnx matplotlib"
-[ "$TRAIN" = 1 ] && REQS="$REQS onnxruntime"   # the trainer is plain numpy + onnx: nothing more is needed
+# --train: the trainer is plain numpy + onnx, already above; threadpoolctl reports the BLAS it runs on.
+[ "$TRAIN" = 1 ] && REQS="$REQS threadpoolctl"
 STAMP="$VENV/.sparsepose-stamp"
 WANT="$("$PY" -c 'import sys; print(sys.version.split()[0])') $REQS"
 
