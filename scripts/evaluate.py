@@ -30,8 +30,10 @@ def markdown(aggregate: dict) -> str:
     cols = ("knee_error_m", "mpjpe_m", "sip_deg", "jitter_knee_pelvis", "jitter_knee_world", "lag_frames")
     lines = ["| mode | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for label, m in aggregate.items():
-        cells = [f"{m[c]:.3f}" if c.endswith("_m") else f"{m[c]:.1f}" if c in m else "" for c in cols]
-        cells = [(f"{m[c]:.0f}" if c.startswith("jitter") and c in m else v) for c, v in zip(cols, cells)]
+        cells = []
+        for c in cols:
+            v = m.get(c)
+            cells.append("" if v is None else f"{v:.3f}" if c.endswith("_m") else f"{v:.0f}" if c.startswith("jitter") else f"{v:.1f}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
