@@ -126,8 +126,6 @@ def test_bvh_writer_round_trip_synthetic(tmp_path, synthetic_walk):
     assert angles_deg(back.segment_quats[:, keep], take.segment_quats[:, keep]).max() < TOL_DEG
 
 
-@pytest.mark.xfail(reason="default body's shoulder offsets are 14.3 deg off TPOSE_DIRECTIONS (docs/batch.md)",
-                   strict=False)
 def test_bvh_writer_round_trip_default_body_shoulders(tmp_path, synthetic_walk):
     back = read_back(bvh_writer.write_take_bvh(tmp_path / "walk.bvh", synthetic_walk), tmp_path)
     assert angles_deg(back.segment_quats, synthetic_walk.segment_quats).max() < TOL_DEG

@@ -31,12 +31,17 @@ def collect_files(paths: list[Path], full_body_only: bool = False) -> list[Path]
 
 
 def is_recording_csv(path: Path) -> bool:
-    """True when a CSV's header starts with ``time`` (a four-sensor recording), so a folder's
-    other spreadsheets (e.g. a take list) are not taken for recordings. Files named
-    explicitly are always tried, and get the reader's error if they are not recordings."""
+    """False only for a CSV that is plainly some other table (a header naming neither ``time`` nor a
+    sensor), so a folder's take list is not converted; empty or damaged recordings are still taken,
+    so the reader can name what is wrong with them. Files named explicitly are always tried."""
+    from ..body import SENSORS
+
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
-            head = fh.readline().strip().lstrip("\ufeff").lower()
+            head = fh.readline().strip().lstrip("\ufeff")
     except OSError:
-        return False
-    return head.split(",", 1)[0].strip() == "time"
+        return True
+    if not head:
+        return True
+    fields = [f.strip().strip('"').lower() for f in head.split(",")]
+    return fields[0] == "time" or any(f.split(".")[0] in {s.lower() for s in SENSORS} for f in fields)
