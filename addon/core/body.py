@@ -70,6 +70,7 @@ LEFT = np.array([1.0, 0.0, 0.0])
 UP = np.array([0.0, 0.0, 1.0])
 
 DEFAULT_HEIGHT_M = 1.75
+_FK_CHUNK = 8192
 
 
 def default_offsets(height_m: float = DEFAULT_HEIGHT_M) -> np.ndarray:
@@ -136,17 +137,28 @@ def forward_kinematics(
 
     ``p_child = p_parent + R_parent · offset_child``; ``offsets_m`` is ``[23, 3]``
     (or broadcastable ``[..., 23, 3]``), ``root_pos_m`` ``[..., 3]`` (zeros if None).
-    Vectorised over every leading dimension; the loop is over the 23 segments only.
+    Vectorised over every leading dimension; the loop is over the 23 segments only, on a
+    segment-major copy so every step reads and writes contiguous memory.
     """
     quats = np.asarray(quats, dtype=float)
-    offsets_m = np.broadcast_to(np.asarray(offsets_m, dtype=float), quats.shape[:-1] + (3,))
-    pos = np.zeros(quats.shape[:-1] + (3,))
-    if root_pos_m is not None:
-        pos[..., 0, :] = root_pos_m
+    offs = np.asarray(offsets_m, dtype=float)
+    if quats.ndim == 3 and offs.ndim == 2 and quats.shape[0] > _FK_CHUNK:
+        # long takes in chunks: small temporaries are reused instead of faulting in fresh pages
+        out = np.empty(quats.shape[:-1] + (3,))
+        for s in range(0, quats.shape[0], _FK_CHUNK):
+            e = s + _FK_CHUNK
+            out[s:e] = forward_kinematics(quats[s:e], offs, None if root_pos_m is None else root_pos_m[s:e])
+        return out
+    lead = quats.shape[:-2]
+    q = np.moveaxis(quats, -2, 0)                       # [23, ..., 4] view
+    per_frame = offs.ndim > 2
+    o = np.moveaxis(np.broadcast_to(offs, lead + (N_SEGMENTS, 3)), -2, 0) if per_frame else offs
+    pos = np.empty((N_SEGMENTS,) + lead + (3,))
+    pos[0] = 0.0 if root_pos_m is None else root_pos_m
     for i in range(1, N_SEGMENTS):
         p = PARENTS[i]
-        pos[..., i, :] = pos[..., p, :] + rot.rotate(quats[..., p, :], offsets_m[..., i, :])
-    return pos
+        pos[i] = pos[p] + rot.rotate(np.ascontiguousarray(q[p]), o[i])
+    return np.moveaxis(pos, 0, -2)
 
 
 def mirror_quats(quats: np.ndarray) -> np.ndarray:

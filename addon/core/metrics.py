@@ -107,6 +107,8 @@ def signal_lag(est: np.ndarray, ref: np.ndarray, max_lag: int = LAG_SEARCH_FRAME
 
     Pearson correlation over the overlapping frames of each shift; columns without variation
     give 0. The search shrinks for short takes so that every overlap keeps ≥ half the frames.
+    The overlap sums come from cumulative sums and one FFT cross-correlation per column, so a
+    one-hour take costs about as much as a few passes over it.
     """
     e = np.asarray(est, dtype=float)
     r = np.asarray(ref, dtype=float)
@@ -115,18 +117,33 @@ def signal_lag(est: np.ndarray, ref: np.ndarray, max_lag: int = LAG_SEARCH_FRAME
         e, r = e[:, None], r[:, None]
     F = e.shape[0]
     m = int(min(max_lag, max(0, F // 2)))
-    best = np.full(e.shape[1], -np.inf)
+    shifts = np.array(sorted(range(-m, m + 1), key=abs))  # ties go to the smallest |shift|
     lag = np.zeros(e.shape[1])
-    for s in sorted(range(-m, m + 1), key=abs):  # ties go to the smallest |shift|
-        a, b = (e[s:], r[: F - s]) if s >= 0 else (e[: F + s], r[-s:])
-        if a.shape[0] < 2:
+    if F < 2:
+        return lag[0] if one else lag
+    e = e - e.mean(axis=0)  # Pearson is shift-invariant per overlap; centring keeps the sums well conditioned
+    r = r - r.mean(axis=0)
+    ce = np.vstack((np.zeros((1, e.shape[1])), np.cumsum(e, 0)))
+    ce2 = np.vstack((np.zeros((1, e.shape[1])), np.cumsum(e * e, 0)))
+    cr = np.vstack((np.zeros((1, r.shape[1])), np.cumsum(r, 0)))
+    cr2 = np.vstack((np.zeros((1, r.shape[1])), np.cumsum(r * r, 0)))
+    size = 1 << int(np.ceil(np.log2(2 * F)))
+    xc = np.fft.irfft(np.fft.rfft(e, size, axis=0) * np.conj(np.fft.rfft(r, size, axis=0)), size, axis=0)
+    best = np.full(e.shape[1], -np.inf)
+    for s in shifts:  # at most 61 shifts; each is O(columns) now
+        # overlap: e[s:] with r[:F-s] (s ≥ 0), or e[:F+s] with r[-s:] (s < 0)
+        e0, e1, r0, r1 = (s, F, 0, F - s) if s >= 0 else (0, F + s, -s, F)
+        n = e1 - e0
+        if n < 2:
             continue
-        a = a - a.mean(axis=0)
-        b = b - b.mean(axis=0)
-        den = np.sqrt(np.sum(a * a, axis=0) * np.sum(b * b, axis=0))
+        sa, saa = ce[e1] - ce[e0], ce2[e1] - ce2[e0]
+        sb, sbb = cr[r1] - cr[r0], cr2[r1] - cr2[r0]
+        sab = xc[s % size]
+        num = sab - sa * sb / n
+        den = np.sqrt(np.maximum(saa - sa * sa / n, 0.0) * np.maximum(sbb - sb * sb / n, 0.0))
         with np.errstate(invalid="ignore", divide="ignore"):
-            c = np.where(den > 1e-300, np.sum(a * b, axis=0) / den, -np.inf)
-        better = c > best + 1e-12
+            c = np.where(den > 1e-12 * max(1.0, float(np.max(saa)) if np.size(saa) else 1.0), num / den, -np.inf)
+        better = c > best + 1e-9
         best = np.where(better, c, best)
         lag = np.where(better, float(s), lag)
     return lag[0] if one else lag
@@ -142,20 +159,30 @@ def lag_frames(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: 
 def score(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float) -> dict:
     """All metrics of one take: ``knee_error_m, mpjpe_m, sip_deg, angle_deg, jitter_knee_world,
     jitter_knee_pelvis, lag_frames`` (see the module docstring for the frame conventions)."""
+    return score_with_knee_error(est, ref, offsets, root_pos, fps)[0]
+
+
+def score_with_knee_error(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float,
+                          ref_pos: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
+    """:func:`score` and the per-frame knee error ``[F, 2]`` from one forward-kinematics pass of the
+    estimate; ``ref_pos`` (``positions(ref, offsets, root_pos)``) may be passed in when the same
+    reference is scored many times (the cleanup loop, strength tuning)."""
     est = np.asarray(est, dtype=float)
     ref = np.asarray(ref, dtype=float)
     if est.shape != ref.shape or est.ndim != 3 or est.shape[1:] != (body.N_SEGMENTS, 4):
         raise ValueError(f"est and ref must both be [frames, 23, 4], got {est.shape} and {ref.shape}")
-    pe, pr = positions(est, offsets, root_pos), positions(ref, offsets, root_pos)
+    pe = positions(est, offsets, root_pos)
+    pr = positions(ref, offsets, root_pos) if ref_pos is None else ref_pos
+    knee = np.linalg.norm(pe[:, body.KNEES] - pr[:, body.KNEES], axis=-1)
     out = {
-        "knee_error_m": float(np.linalg.norm(pe[:, body.KNEES] - pr[:, body.KNEES], axis=-1).mean()),
+        "knee_error_m": float(knee.mean()),
         "mpjpe_m": _mpjpe_pos(pe, pr),
         "sip_deg": sip_deg(est, ref),
         "angle_deg": angle_deg(est, ref),
     }
     out.update(_jitters(est, pe, fps))
     out["lag_frames"] = float(np.mean(signal_lag(knee_angles(pe), knee_angles(pr))))
-    return out
+    return out, knee
 
 
 def reference_jitter(ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float) -> dict:

@@ -95,24 +95,28 @@ class Model:
         return var
 
     def predict(self, sensor_quats: np.ndarray, valid: np.ndarray | None = None, pelvis_relative: bool = False,
-                chunk: int = 65536) -> NetworkOutput:
-        """Network output for a whole take: ``sensor_quats [F, 5, 4]`` in SENSORS order, ``valid [F, 5]``."""
+                chunk: int = 4096) -> NetworkOutput:
+        """Network output for a whole take: ``sensor_quats [F, 5, 4]`` in SENSORS order, ``valid [F, 5]``.
+
+        Runs in chunks of ``chunk`` frames so that every temporary stays small and is reused
+        (large fresh arrays cost page faults that dominate on a one-hour take).
+        """
         sensor_quats = np.asarray(sensor_quats, dtype=float)
         if valid is None:
             valid = np.isfinite(sensor_quats).all(-1)
         sensor_quats = np.where(valid[..., None], sensor_quats, rot.identity())
         x, ok = features.window_features(sensor_quats, valid, self.config, pelvis_relative)
         n = x.shape[0]
-        ys, lvs = [], []
+        limbs = features.relative_limbs(features.forward_fill(sensor_quats, ok), pelvis_relative)
+        rel = np.empty((n, body.N_SEGMENTS, 4))
+        var = np.empty((n, body.N_SEGMENTS, 3)) if self.has_variance else None
         for s in range(0, n, chunk):
-            y, lv = self.run(x[s:s + chunk])
-            ys.append(y)
-            lvs.append(lv)
-        y = np.concatenate(ys) if ys else np.zeros((0, features.output_size(self.config)), np.float32)
-        lv = np.concatenate(lvs) if self.has_variance and lvs else None
-        sq = features.forward_fill(sensor_quats, ok)
-        rel = features.decode_output(y, features.relative_limbs(sq, pelvis_relative), self.config)
-        return NetworkOutput(rel, self._variance(lv, n), ok)
+            e = min(n, s + chunk)
+            y, lv = self.run(x[s:e])
+            rel[s:e] = features.decode_output(y, limbs[s:e], self.config)
+            if var is not None:
+                var[s:e] = self._variance(lv, e - s)
+        return NetworkOutput(rel, var, ok)
 
     def stream(self, pelvis_relative: bool = False) -> "NetworkStream":
         """A streaming estimator with its own window state (live mode)."""

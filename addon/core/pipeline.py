@@ -42,6 +42,7 @@ class Estimate:
     knee_error: np.ndarray | None = None
     metrics: dict | None = None
     reference_offsets_m: np.ndarray | None = None
+    reference_positions_m: np.ndarray | None = None
     filter_params: object = None
     model_name: str = ""
     strength_defaults: dict | None = None
@@ -118,9 +119,11 @@ def resmooth(est: Estimate, mode: str, strength: float | None = None) -> Estimat
     quats = body.global_from_pelvis(out_z, pelvis)
     out = replace(est, quats=quats, mode=mode, strength=float(strength))
     if est.reference_quats is not None:
-        offs = est.reference_offsets_m
-        out.knee_error = metrics.knee_error_per_frame(quats, est.reference_quats, offs, est.root_pos_m)
-        out.metrics = metrics.score(quats, est.reference_quats, offs, est.root_pos_m, est.fps)
+        if est.reference_positions_m is None:  # computed once per take, reused by every re-smoothing
+            est.reference_positions_m = metrics.positions(est.reference_quats, est.reference_offsets_m, est.root_pos_m)
+            out.reference_positions_m = est.reference_positions_m
+        out.metrics, out.knee_error = metrics.score_with_knee_error(
+            quats, est.reference_quats, est.reference_offsets_m, est.root_pos_m, est.fps, ref_pos=est.reference_positions_m)
     return out
 
 

@@ -214,8 +214,30 @@ def matrix_from_6d(d6: np.ndarray) -> np.ndarray:
 
 
 def from_6d(d6: np.ndarray) -> np.ndarray:
-    """6D ``[..., 6]`` → unit quaternions ``[..., 4]``."""
-    return from_matrix(matrix_from_6d(d6))
+    """6D ``[..., 6]`` → unit quaternions ``[..., 4]`` (Gram-Schmidt, then the branch-free matrix → quaternion).
+
+    Written on component arrays: the hot path of decoding a whole take's network output.
+    """
+    d6 = np.asarray(d6, dtype=float)
+    ax, ay, az, bx, by, bz = (np.ascontiguousarray(d6[..., i]) for i in range(6))
+    n = np.maximum(np.sqrt(ax * ax + ay * ay + az * az), _EPS)
+    ax, ay, az = ax / n, ay / n, az / n
+    d = ax * bx + ay * by + az * bz
+    bx, by, bz = bx - d * ax, by - d * ay, bz - d * az
+    n = np.maximum(np.sqrt(bx * bx + by * by + bz * bz), _EPS)
+    bx, by, bz = bx / n, by / n, bz / n
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    # columns a, b, c: m00=ax m10=ay m20=az, m01=bx m11=by m21=bz, m02=cx m12=cy m22=cz
+    q = np.empty(d6.shape[:-1] + (4,))
+    q[..., 0] = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + ax + by + cz))
+    q[..., 1] = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 + ax - by - cz)), bz - cy)
+    q[..., 2] = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 - ax + by - cz)), cx - az)
+    q[..., 3] = np.copysign(0.5 * np.sqrt(np.maximum(0.0, 1.0 - ax - by + cz)), ay - bx)
+    half_turn = q[..., 0] < 1e-3
+    if np.any(half_turn):
+        h = [c[half_turn] for c in (ax, bx, cx, ay, by, cy, az, bz, cz)]
+        q[half_turn] = _shepperd(np.stack(h, -1).reshape(-1, 3, 3))
+    return canonical(normalize(q))
 
 
 def from_axis_angle(axis: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarray:
