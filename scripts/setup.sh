@@ -19,15 +19,19 @@ for arg in "$@"; do
 done
 
 find_python() {
-  local want="$1"
+  # An explicit path, else pyenv's installed versions, else pythonX.Y on PATH; each must really run
+  # (a pyenv shim for a version that is not the selected one exists on PATH but fails).
+  local want="$1" cand root
   if [ -x "$want" ]; then echo "$want"; return; fi
-  if command -v "python$want" >/dev/null 2>&1; then command -v "python$want"; return; fi
-  local root
   root="$(pyenv root 2>/dev/null || echo "$HOME/.pyenv")"
-  local cand
-  cand="$(ls -d "$root"/versions/"$want"* 2>/dev/null | sort -V | tail -n 1 || true)"
-  if [ -n "$cand" ] && [ -x "$cand/bin/python" ]; then echo "$cand/bin/python"; return; fi
-  echo "setup.sh: no CPython $want found (PATH or pyenv); install it or set PYTHON=/path/to/python" >&2
+  for cand in $(ls -d "$root"/versions/"$want"* 2>/dev/null | sort -V -r) ; do
+    if [ -x "$cand/bin/python" ] && "$cand/bin/python" -c 'import sys' >/dev/null 2>&1; then
+      echo "$cand/bin/python"; return
+    fi
+  done
+  cand="$(command -v "python$want" 2>/dev/null || true)"
+  if [ -n "$cand" ] && "$cand" -c 'import sys' >/dev/null 2>&1; then echo "$cand"; return; fi
+  echo "setup.sh: no CPython $want found (pyenv or PATH); install it or set PYTHON=/path/to/python" >&2
   exit 1
 }
 
