@@ -147,7 +147,10 @@ def decode_output(y: np.ndarray, rel_limbs: np.ndarray, config: dict) -> np.ndar
     if config.get("override_sensor_segments"):
         out[:, body.SENSOR_SEGMENTS[1:]] = rel_limbs
     if k:
-        theta = y[:, -k:].astype(float)
-        for i, (upper, col) in enumerate(KNEE_HINGES):
-            out[:, upper] = rot.multiply(rel_limbs[:, col], rot.from_axis_angle(_HINGE_AXIS, -theta[:, i]))
+        half = -0.5 * y[:, -k:].astype(float)  # Rx(−θ) = (cos(−θ/2), sin(−θ/2), 0, 0)
+        hinge = np.zeros((f, k, 4))
+        hinge[..., 0] = np.cos(half)
+        hinge[..., 1] = np.sin(half)
+        cols = [c for _, c in KNEE_HINGES[:k]]
+        out[:, [u for u, _ in KNEE_HINGES[:k]]] = rot.multiply(rel_limbs[:, cols], hinge)
     return out
