@@ -162,7 +162,10 @@ def parse_bvh(path: str | Path) -> BvhFile:
     body_lines = [ln for ln in lines[first:] if ln.strip()]
     with warnings.catch_warnings():  # a bad token ends the C parser early: the size check below catches it
         warnings.simplefilter("ignore")
-        flat = np.fromstring(" ".join(body_lines), dtype=float, sep=" ")
+        try:
+            flat = np.fromstring(" ".join(body_lines), dtype=float, sep=" ")
+        except ValueError:  # numpy ≥ 2.3 raises where older versions warned and stopped
+            flat = None
     if flat is None or flat.size != n_frames * n_ch or not np.isfinite(flat).all():
         _locate_bad_row(lines, first, n_frames, n_ch, path)
     data = flat.reshape(n_frames, n_ch)
