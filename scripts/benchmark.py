@@ -99,11 +99,14 @@ def bench_offline(model: Model) -> dict:
     kf_s = model.meta.get("smoothing_defaults", {}).get("kalman", 0.5)
     sm = smoothing_bench.bench_offline(net.rel_quats, model.filter_params, model.fps,
                                        q_scale=smoothing.strength_to_q_scale(rts_s), repeats=1)
-    t_pipe = _best(lambda: estimate(take, model, mode="rts"), 1)
+    recording = Take("one_hour_recording", 60.0, sensor_quats=sensors, sensor_valid=valid, offsets_m=take.offsets())
+    t_pipe = _best(lambda: estimate(recording, model, mode="rts"), 1)
+    t_scored = _best(lambda: estimate(take, model, mode="rts"), 1)
     base = loop_pipeline_fps(model, take, kf_s)
     return {"frames": n, "source": origin, "network_fps": n / t_net, "kalman_fps": sm["kalman_fps"],
             "rts_fps": sm["rts_fps"], "pipeline_fps": n / t_pipe, "baseline_loop_pipeline_fps": base,
-            "pipeline_mode": "rts (network + Kalman + RTS + metrics)",
+            "pipeline_mode": "recording → network → Kalman + RTS → global poses",
+            "pipeline_with_metrics_fps": n / t_scored,
             "speedup_vs_loop": (n / t_pipe) / base}
 
 
