@@ -31,6 +31,8 @@ LIMB_COLUMNS = np.array([body.SENSORS.index(s) for s in body.LIMB_SENSORS])  # c
 KNEE_HINGES = ((body.INDEX["LeftUpperLeg"], body.LIMB_SENSORS.index("LeftLowerLeg")),
                (body.INDEX["RightUpperLeg"], body.LIMB_SENSORS.index("RightLowerLeg")))
 _HINGE_AXIS = np.array([1.0, 0.0, 0.0])
+_HINGE_UPPERS = np.array([u for u, _ in KNEE_HINGES])
+_HINGE_COLS = np.array([c for _, c in KNEE_HINGES])
 
 
 def relative_limbs(sensor_quats: np.ndarray, pelvis_relative: bool = False) -> np.ndarray:
@@ -129,28 +131,68 @@ def encode_targets(rel_segments: np.ndarray, config: dict) -> np.ndarray:
     return y
 
 
-def decode_output(y: np.ndarray, rel_limbs: np.ndarray, config: dict) -> np.ndarray:
+#: Below this w the in-graph (branch-free) decode's signs are unreliable: such rows are redone from the 6D values.
+HALF_TURN_W = 1e-3
+#: Hinge quaternion product ``q ⊗ (c, s, 0, 0) = q·c + q[_HINGE_PERM]·_HINGE_SIGN·s``.
+_HINGE_PERM = np.array([1, 0, 3, 2])
+_HINGE_SIGN = np.array([-1.0, 1.0, 1.0, -1.0])
+_IDENTITY_ROW = np.array([[[1.0, 0.0, 0.0, 0.0]]])
+_PLANS: dict = {}
+
+
+def _decode_plan(config: dict, k: int) -> np.ndarray:
+    """For each of the 23 segments, its row in ``[identity | predicted | limbs | hinges]`` (the last writer wins)."""
+    seg = config["predicted_segments"]
+    key = (tuple(seg), bool(config.get("override_sensor_segments")), k)
+    plan = _PLANS.get(key)
+    if plan is None:
+        plan = np.zeros(body.N_SEGMENTS, dtype=np.intp)
+        plan[np.asarray(seg, dtype=np.intp)] = 1 + np.arange(len(seg))
+        if key[1]:
+            plan[body.SENSOR_SEGMENTS[1:]] = 1 + len(seg) + np.arange(len(body.LIMB_SENSORS))
+        plan[_HINGE_UPPERS[:k]] = 1 + len(seg) + len(body.LIMB_SENSORS) + np.arange(k)
+        plan = _PLANS.setdefault(key, plan)
+    return plan
+
+
+def decode_output(y: np.ndarray, rel_limbs: np.ndarray, config: dict, quats: np.ndarray | None = None,
+                  out: np.ndarray | None = None) -> np.ndarray:
     """Pelvis-relative orientations ``[F, 23, 4]`` from network output ``y [F, D_out]``.
 
     Segments the network does not predict stay identity (the pelvis itself);
     with ``override_sensor_segments`` the limb segments take the measured sensors.
+    ``quats [F, S, 4]``: the predicted segments already decoded from the 6D values (the
+    model graph's ``rel_quats`` output, float64, w ≥ 0); rows with ``w < HALF_TURN_W`` are
+    redone here from ``y``. ``out``: an ``[F, 23, 4]`` array to fill.
     """
     f = y.shape[0]
-    seg = np.asarray(config["predicted_segments"])
+    s = len(config["predicted_segments"])
     k = n_hinges(config)
-    rot_part = y[:, :y.shape[1] - k] if k else y
-    out = rot.identity((f, body.N_SEGMENTS))
+    n_rot = y.shape[1] - k
     if config["output"] == "quat":
-        out[:, seg] = rot.normalize(rot_part.reshape(f, len(seg), 4).astype(float))
+        pred = rot.normalize(y[:, :n_rot].reshape(f, s, 4).astype(float))
+    elif quats is not None:
+        pred = quats
+        fix = quats[..., 0] < HALF_TURN_W
+        if fix.any():
+            pred = np.array(quats, dtype=float)
+            pred[fix] = rot.from_6d(y[:, :n_rot].reshape(f, s, 6)[fix].astype(float))
     else:
-        out[:, seg] = rot.from_6d(rot_part.reshape(f, len(seg), 6).astype(float))
+        pred = rot.from_6d(y[:, :n_rot].reshape(f, s, 6).astype(float))
+    hinge = None
+    if k:
+        half = -0.5 * y[:, n_rot:, None].astype(float)  # Rx(−θ) = (cos(−θ/2), sin(−θ/2), 0, 0)
+        lower = rel_limbs[:, _HINGE_COLS[:k]]
+        hinge = lower * np.cos(half) + lower[..., _HINGE_PERM] * (_HINGE_SIGN * np.sin(half))
+    if f <= 64:  # few frames (live): one gather from all the sources costs the fewest numpy calls
+        parts = [np.broadcast_to(_IDENTITY_ROW, (f, 1, 4)), pred, rel_limbs] + ([hinge] if k else [])
+        return np.take(np.concatenate(parts, axis=1), _decode_plan(config, k), axis=1, out=out)
+    if out is None:
+        out = np.empty((f, body.N_SEGMENTS, 4))
+    out[:] = _IDENTITY_ROW
+    out[:, config["predicted_segments"]] = pred
     if config.get("override_sensor_segments"):
         out[:, body.SENSOR_SEGMENTS[1:]] = rel_limbs
     if k:
-        half = -0.5 * y[:, -k:].astype(float)  # Rx(−θ) = (cos(−θ/2), sin(−θ/2), 0, 0)
-        hinge = np.zeros((f, k, 4))
-        hinge[..., 0] = np.cos(half)
-        hinge[..., 1] = np.sin(half)
-        cols = [c for _, c in KNEE_HINGES[:k]]
-        out[:, [u for u, _ in KNEE_HINGES[:k]]] = rot.multiply(rel_limbs[:, cols], hinge)
+        out[:, _HINGE_UPPERS[:k]] = hinge
     return out

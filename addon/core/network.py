@@ -2,7 +2,9 @@
 
 A model is an ONNX file (``features [N, D] float32 → pose [N, D_out]``, optionally
 ``log_var [N, S·3]``: the log variance of its own error per predicted segment and
-axis, the confidence the ``*_conf`` smoothing modes use) plus a JSON file beside it
+axis, the confidence the ``*_conf`` smoothing modes use; and for 6D models optionally
+``rel_quats [N, S, 4]`` float64, the 6D part of ``pose`` already decoded to quaternions
+in the graph, see ``scripts/training/export_onnx.py``) plus a JSON file beside it
 with the metadata: feature ``config`` (see :mod:`features`), frame rate, the
 subject-wise split, the filter's R and Q estimates and the measured metrics.
 """
@@ -17,6 +19,21 @@ import numpy as np
 from . import body, features
 from . import rotations as rot
 from .take import TakeError
+
+# One frame's features in a few numpy calls (live mode): ``conj(p) ⊗ l = L(p) · l`` with
+# ``L(p) = p[_L_IDX] · _L_SIGN``; a rotation matrix is ``1·diag + (q qᵀ).flat @ _QQ_TO_MAT``.
+_L_IDX = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_L_SIGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], float) * np.array([1.0, -1, -1, -1])[_L_IDX]
+_QQ_TO_MAT = np.zeros((16, 9))
+for _col, _terms in enumerate(((("yy", -2), ("zz", -2)), (("xy", 2), ("wz", -2)), (("xz", 2), ("wy", 2)),
+                               (("xy", 2), ("wz", 2)), (("xx", -2), ("zz", -2)), (("yz", 2), ("wx", -2)),
+                               (("xz", 2), ("wy", -2)), (("yz", 2), ("wx", 2)), (("xx", -2), ("yy", -2)))):
+    for _ij, _c in _terms:
+        _QQ_TO_MAT["wxyz".index(_ij[0]) * 4 + "wxyz".index(_ij[1]), _col] = _c
+_MAT_ONE = np.array([1.0, 0, 0, 0, 1, 0, 0, 0, 1])
+
+#: The graph output holding the in-graph decoded quaternions (``scripts/training/export_onnx.py``).
+QUAT_OUTPUT = "rel_quats"
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 DEFAULT_MODEL = MODELS_DIR / "default.onnx"
@@ -49,8 +66,15 @@ class Model:
         self.config: dict = meta["config"]
         self.fps = float(meta.get("fps", 60.0))
         self._session = session
-        self._outputs = [o.name for o in session.get_outputs()]
-        self.has_variance = "log_var" in self._outputs
+        names = [o.name for o in session.get_outputs()]
+        self.has_variance = "log_var" in names
+        # the in-graph 6D → quaternion decode (saves many small numpy calls per sample)
+        self.has_quats = QUAT_OUTPUT in names and self.config["output"] == "6d"
+        self._outputs = ["pose"] + (["log_var"] if self.has_variance else []) + ([QUAT_OUTPUT] if self.has_quats else [])
+        seg = np.asarray(self.config["predicted_segments"])
+        self._var_seg = seg
+        self._var_hinges = np.array([u for u, _ in features.KNEE_HINGES[:features.n_hinges(self.config)]], dtype=int)
+        self._var_scale = float(meta.get("variance_scale", 1.0))
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Model":
@@ -79,19 +103,29 @@ class Model:
 
     def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Raw network outputs for features ``x [N, D]``: ``(pose [N, D_out], log_var [N, S·3] | None)``."""
-        res = self._session.run(self._outputs, {"features": np.ascontiguousarray(x, dtype=np.float32)})
-        return res[0], (res[1] if self.has_variance else None)
+        y, lv, _ = self._run_all(x)
+        return y, lv
 
-    def _variance(self, log_var: np.ndarray | None, n: int) -> np.ndarray | None:
+    def _run_all(self, x: np.ndarray):
+        """``(pose, log_var | None, rel_quats | None)`` for features ``x [N, D]``."""
+        res = self._session.run(self._outputs, {"features": np.ascontiguousarray(x, dtype=np.float32)})
+        lv = res[1] if self.has_variance else None
+        return res[0], lv, (res[-1] if self.has_quats else None)
+
+    def _decode(self, y: np.ndarray, quats: np.ndarray | None, limbs: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        return features.decode_output(y, limbs, self.config, quats=quats, out=out)
+
+    def _variance(self, log_var: np.ndarray | None, n: int, out: np.ndarray | None = None) -> np.ndarray | None:
         if log_var is None:
             return None
-        seg = np.asarray(self.config["predicted_segments"])
-        k = features.n_hinges(self.config)
-        v = np.exp(log_var.astype(float)) * float(self.meta.get("variance_scale", 1.0))
-        var = np.full((n, body.N_SEGMENTS, 3), 1e-6)
+        seg = self._var_seg
+        v = np.exp(log_var.astype(float))
+        v *= self._var_scale
+        var = np.empty((n, body.N_SEGMENTS, 3)) if out is None else out
+        var[:] = 1e-6
         var[:, seg] = v[:, :3 * len(seg)].reshape(n, len(seg), 3)
-        for i, (upper, _) in enumerate(features.KNEE_HINGES[:k]):
-            var[:, upper] = v[:, 3 * len(seg) + i, None]  # the knee angle's variance on every axis
+        if len(self._var_hinges):  # the knee angle's variance on every axis
+            var[:, self._var_hinges] = v[:, 3 * len(seg):3 * len(seg) + len(self._var_hinges), None]
         return var
 
     def predict(self, sensor_quats: np.ndarray, valid: np.ndarray | None = None, pelvis_relative: bool = False,
@@ -112,10 +146,10 @@ class Model:
         var = np.empty((n, body.N_SEGMENTS, 3)) if self.has_variance else None
         for s in range(0, n, chunk):
             e = min(n, s + chunk)
-            y, lv = self.run(x[s:e])
-            rel[s:e] = features.decode_output(y, limbs[s:e], self.config)
+            y, lv, qs = self._run_all(x[s:e])
+            self._decode(y, qs, limbs[s:e], out=rel[s:e])
             if var is not None:
-                var[s:e] = self._variance(lv, e - s)
+                self._variance(lv, e - s, out=var[s:e])
         return NetworkOutput(rel, var, ok)
 
     def stream(self, pelvis_relative: bool = False) -> "NetworkStream":
@@ -156,8 +190,17 @@ class NetworkStream:
         elif self._last is None:
             return rot.identity((body.N_SEGMENTS,)), None, False
         q = self._last
-        rel = features.relative_limbs(q[None], self.pelvis_relative)
-        vec = features.frame_vectors(rel, cfg)[0]
+        fast = cfg["input"] == "rotmat"
+        if fast:  # the same numbers as features.relative_limbs / frame_vectors / gravity_in_pelvis, in fewer calls
+            limbs = q[features.LIMB_COLUMNS]
+            rel = limbs if self.pelvis_relative else limbs @ (q[0][_L_IDX] * _L_SIGN).T
+            both = np.concatenate((rel, q[:1]))                      # the pelvis last, for gravity
+            mats = (both[:, :, None] * both[:, None, :]).reshape(5, 16) @ _QQ_TO_MAT + _MAT_ONE
+            vec = mats[:4].reshape(-1)
+            rel = rel[None]
+        else:
+            rel = features.relative_limbs(q[None], self.pelvis_relative)
+            vec = features.frame_vectors(rel, cfg)[0]
         size = max(self._lags) + 1
         if self._history is None:
             self._history = np.tile(vec, (size, 1))
@@ -167,10 +210,13 @@ class NetworkStream:
             self._history[self._pos] = vec
         parts = [self._history[(self._pos - lag) % size] for lag in self._lags]
         if cfg.get("gravity"):
-            g = np.array([0.0, 0.0, 1.0]) if self.pelvis_relative else features.gravity_in_pelvis(q[0])
+            if self.pelvis_relative:
+                g = np.array([0.0, 0.0, 1.0])
+            else:  # R(p)ᵀ·z, the third row of R(p)
+                g = mats[4, 6:] if fast else features.gravity_in_pelvis(q[0])
             parts.append(g)
         x = np.concatenate(parts)[None].astype(np.float32)
-        y, lv = self.model.run(x)
-        out = features.decode_output(y, rel, cfg)[0]
+        y, lv, qs = self.model._run_all(x)
+        out = self.model._decode(y, qs, rel)[0]
         var = self.model._variance(lv, 1)
         return out, (None if var is None else var[0]), ok

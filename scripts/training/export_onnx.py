@@ -1,15 +1,107 @@
-"""Write a trained MLP as an ONNX graph: features → (x − mean)/std → Gemm/Relu … → pose (+ log_var)."""
+"""Write a trained MLP as an ONNX graph: features → (x − mean)/std → Gemm/Relu … → pose (+ log_var).
+
+Models with a 6D output also get ``rel_quats [N, S, 4]`` (float64): the predicted segments'
+quaternions decoded from ``pose`` inside the graph (see :func:`add_quaternion_output`), so
+that inference decodes in the same onnxruntime call instead of many small numpy calls.
+
+Upgrade a shipped model in place (no retraining; ``pose``/``log_var`` stay as they are)::
+
+    python -m scripts.training.export_onnx --upgrade addon/models/default.onnx
+"""
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import numpy as np
 
+#: Name of the in-graph decoded output; the add-on uses it when a model has it.
+QUAT_OUTPUT = "rel_quats"
+
+
+def add_quaternion_output(model_proto, config: dict):
+    """Append ``rel_quats [N, S, 4]`` (float64, w ≥ 0) decoded from the 6D part of ``pose``.
+
+    The same maths as ``addon.core.rotations.from_6d`` (Gram-Schmidt, cross product, the
+    branch-free matrix → quaternion, normalise), in float64 like the numpy decode, on one
+    ``[N, S]`` plane per component (element-wise nodes without broadcasting are the fast
+    ones in onnxruntime). Rows with ``w < 1e-3`` (near half turns, where the branch-free
+    signs are unreliable) must be redone by the caller from the 6D values. Models with a
+    quaternion output, or that already have the output, are returned unchanged.
+    Modifies and returns ``model_proto``.
+    """
+    from onnx import TensorProto, helper, numpy_helper
+
+    graph = model_proto.graph
+    if config.get("output") != "6d" or any(o.name == QUAT_OUTPUT for o in graph.output):
+        return model_proto
+    s = len(config["predicted_segments"])
+    p = "q6d_"  # prefix of every added name
+    consts = {"zero": np.array([0], np.int64), "end": np.array([6 * s], np.int64), "ax1": np.array([1], np.int64),
+              "shape": np.array([-1, s, 6], np.int64), "eps": np.full((1, 1, 1), 1e-12), "one": np.ones((1, 1, 1)), "nil": np.zeros((1, 1, 1))}
+    graph.initializer.extend(numpy_helper.from_array(v, p + k) for k, v in consts.items())
+    nodes = []
+
+    def op(kind, ins, out=None, **kw):
+        out = out or f"t{len(nodes)}"
+        nodes.append(helper.make_node(kind, [i if i == "pose" else p + i for i in ins], [p + out], **kw))
+        return out
+
+    def add(a, b): return op("Add", [a, b])  # noqa: E704
+    def sub(a, b): return op("Sub", [a, b])  # noqa: E704
+    def mul(a, b): return op("Mul", [a, b])  # noqa: E704
+    def div(a, b): return op("Div", [a, b])  # noqa: E704
+    def dot(u, v): return add(add(mul(u[0], v[0]), mul(u[1], v[1])), mul(u[2], v[2]))  # noqa: E704
+    def norm(u): return op("Max", [op("Sqrt", [dot(u, u)]), "eps"])  # noqa: E704
+
+    op("Slice", ["pose", "zero", "end", "ax1"], "rot32")
+    op("Cast", ["rot32"], "rot64", to=TensorProto.DOUBLE)
+    op("Reshape", ["rot64", "shape"], "d6")
+    op("Transpose", ["d6"], "planes", perm=[2, 0, 1])           # [6, N, S]
+    comps = [f"c{i}" for i in range(6)]
+    nodes.append(helper.make_node("Split", [p + "planes"], [p + c for c in comps], axis=0, num_outputs=6)
+                 if model_proto.opset_import[0].version >= 18 else
+                 helper.make_node("Split", [p + "planes"], [p + c for c in comps], axis=0))
+    a, b = comps[:3], comps[3:]
+    n = norm(a)
+    x = [div(c, n) for c in a]
+    d = dot(x, b)
+    b = [sub(bc, mul(d, xc)) for bc, xc in zip(b, x)]
+    n = norm(b)
+    y = [div(c, n) for c in b]
+    z = [sub(mul(x[1], y[2]), mul(x[2], y[1])), sub(mul(x[2], y[0]), mul(x[0], y[2])), sub(mul(x[0], y[1]), mul(x[1], y[0]))]
+    # columns x, y, z: m00=x0 m10=x1 m20=x2, m01=y0 m11=y1 m21=y2, m02=z0 m12=z1 m22=z2.
+    # The ½ of ½√(…) is dropped: the result is normalised at the end.
+    pa, ma, yz, ymz = add("one", x[0]), sub("one", x[0]), add(y[1], z[2]), sub(y[1], z[2])
+    mag = [op("Sqrt", [op("Max", [t, "nil"])]) for t in (add(pa, yz), sub(pa, yz), add(ma, ymz), sub(ma, ymz))]
+    anti = [sub(y[2], z[1]), sub(z[0], x[2]), sub(x[1], y[0])]   # m21−m12, m02−m20, m10−m01
+    # copysign as mag·sign(anti): they differ only where anti is exactly 0, i.e. at a half turn (redone by
+    # the caller) or where the component itself is 0 and its magnitude from the diagonal is rounding (≲ 1e-8)
+    q = [mag[0]] + [mul(m, op("Sign", [t])) for t, m in zip(anti, mag[1:])]
+    n = op("Sqrt", [add(add(mul(q[0], q[0]), mul(q[1], q[1])), add(mul(q[2], q[2]), mul(q[3], q[3])))])
+    q = [div(c, n) for c in q]                                  # |q| ≥ 1 before this: no guard needed
+    op("Concat", q, "qplanes", axis=0)                          # [4, N, S]
+    nodes.append(helper.make_node("Transpose", [p + "qplanes"], [QUAT_OUTPUT], perm=[1, 2, 0]))
+    graph.node.extend(nodes)
+    graph.output.append(helper.make_tensor_value_info(QUAT_OUTPUT, TensorProto.DOUBLE, ["N", s, 4]))
+    return model_proto
+
+
+def _save(model, path: Path) -> None:
+    import onnx
+
+    onnx.checker.check_model(model)
+    tmp = Path(str(path) + ".tmp")
+    tmp.write_bytes(model.SerializeToString())
+    tmp.replace(path)
+
 
 def export(path: Path, net, mean: np.ndarray, std: np.ndarray, var_head: tuple[np.ndarray, np.ndarray] | None,
-           doc: str = "") -> None:
-    """Save the network to ``path`` (written to a temporary name, then renamed)."""
-    import onnx
+           doc: str = "", config: dict | None = None) -> None:
+    """Save the network to ``path`` (written to a temporary name, then renamed).
+
+    With a 6D ``config`` the graph also gets the ``rel_quats`` output (:func:`add_quaternion_output`).
+    """
     from onnx import TensorProto, helper, numpy_helper
 
     inits = [numpy_helper.from_array(mean.astype(np.float32), "x_mean"),
@@ -37,7 +129,36 @@ def export(path: Path, net, mean: np.ndarray, std: np.ndarray, var_head: tuple[n
     model = helper.make_model(graph, producer_name="sparsepose-train", opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     model.doc_string = doc
-    onnx.checker.check_model(model)
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_bytes(model.SerializeToString())
-    tmp.replace(path)
+    if config is not None:
+        add_quaternion_output(model, config)
+    _save(model, path)
+
+
+def upgrade(path: Path) -> bool:
+    """Add ``rel_quats`` to an existing model file (config from the JSON beside it); True if it changed."""
+    import json
+
+    import onnx
+
+    path = Path(path)
+    config = json.loads(path.with_suffix(".json").read_text())["config"]
+    model = onnx.load(str(path))
+    before = len(model.graph.output)
+    add_quaternion_output(model, config)
+    if len(model.graph.output) == before:
+        return False
+    _save(model, path)
+    return True
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--upgrade", nargs="+", type=Path, metavar="MODEL.onnx", required=True,
+                    help="add the in-graph quaternion output to these models (in place)")
+    args = ap.parse_args(argv)
+    for p in args.upgrade:
+        print(f"{p}: {'upgraded' if upgrade(p) else 'unchanged (quaternion output, or already upgraded)'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -7,12 +7,12 @@ import pytest
 from addon.core import body, features, synthetic
 from addon.core import rotations as rot
 from addon.core.network import DEFAULT_MODEL, Model
-from scripts.training.export_onnx import export
+from scripts.training.export_onnx import QUAT_OUTPUT, add_quaternion_output, export
 from scripts.training.mlp import MLP
 from scripts.training.recipe import CONFIGS
 
 
-def tiny_model(tmp_path, name="default", variance=True):
+def tiny_model(tmp_path, name="default", variance=True, quats=True):
     cfg = CONFIGS[name]["config"]
     rng = np.random.default_rng(0)
     d_in = features.window_features(np.tile(rot.identity((1, 5)), (3, 1, 1)), np.ones((3, 5), bool), cfg)[0].shape[1]
@@ -20,8 +20,8 @@ def tiny_model(tmp_path, name="default", variance=True):
     net.W[-1] *= 10
     n_var = 3 * len(cfg["predicted_segments"]) + features.n_hinges(cfg)
     head = (rng.standard_normal((16, n_var)).astype(np.float32) * 0.1, np.full(n_var, -4.0, np.float32)) if variance else None
-    path = tmp_path / f"{name}.onnx"
-    export(path, net, np.zeros(d_in, np.float32), np.ones(d_in, np.float32), head)
+    path = tmp_path / (f"{name}.onnx" if quats else f"{name}_numpy.onnx")
+    export(path, net, np.zeros(d_in, np.float32), np.ones(d_in, np.float32), head, config=cfg if quats else None)
     meta = {"config": cfg, "fps": 60.0, "variance_scale": 1.0,
             "filter": {"r_var": np.full((23, 3), 1e-3).tolist(), "sigma_a2": np.full((23, 3), 50.0).tolist()}}
     path.with_suffix(".json").write_text(json.dumps(meta))
@@ -102,3 +102,82 @@ def test_missing_model_is_a_clear_error(tmp_path):
 
     with pytest.raises(TakeError, match="model file not found"):
         Model.load(tmp_path / "nope.onnx")
+
+
+def test_in_graph_quaternion_decode_equals_the_numpy_decode(tmp_path):
+    model = tiny_model(tmp_path)
+    plain = tiny_model(tmp_path, quats=False)
+    assert model.has_quats and not plain.has_quats
+    q, valid = sensors_with_gaps()
+    a, b = model.predict(q, valid), plain.predict(q, valid)
+    np.testing.assert_allclose(a.rel_quats, b.rel_quats, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.variance, b.variance, rtol=1e-12)
+    sa, sb = model.stream(), plain.stream()
+    for t in range(q.shape[0]):
+        np.testing.assert_allclose(sa.step(q[t], valid[t])[0], sb.step(q[t], valid[t])[0], rtol=0, atol=1e-9)
+
+
+def test_in_graph_decode_near_half_turns(tmp_path):
+    """An identity 'network' (pose = features) so that the 6D rows can be chosen, half turns included."""
+    from types import SimpleNamespace
+
+    cfg = CONFIGS["default"]["config"]
+    d = features.output_size(cfg)
+    s = len(cfg["predicted_segments"])
+    net = SimpleNamespace(W=[np.eye(d, dtype=np.float32)], b=[np.zeros(d, np.float32)])
+    path = tmp_path / "ident.onnx"
+    export(path, net, np.zeros(d, np.float32), np.ones(d, np.float32), None, config=cfg)
+    path.with_suffix(".json").write_text(json.dumps({"config": cfg, "fps": 60.0}))
+    model = Model.load(path)
+    assert model.has_quats
+    rng = np.random.default_rng(3)
+    n = 400
+    axis = rng.standard_normal((n, s, 3))
+    w = np.concatenate([np.zeros(100), rng.uniform(0, 2e-3, 100), [1e-3] * 10, rng.uniform(0, 1, 190)])
+    w = np.broadcast_to(w[:, None], (n, s)).copy()
+    w[::7, 3] = 1.0                                                  # identity rows too
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    quats = np.concatenate((w[..., None], np.sqrt(1 - w[..., None] ** 2) * axis), axis=-1)
+    d6 = rot.to_6d(quats) * rng.uniform(0.5, 2.0, (n, s, 1))         # unnormalised, as a network gives
+    d6[200:] += 0.05 * rng.standard_normal((n - 200, s, 6))          # and not orthogonal
+    y_in = np.concatenate((d6.reshape(n, -1), rng.uniform(0, 2, (n, 2))), axis=1).astype(np.float32)
+    y, _, qs = model._run_all(y_in)
+    assert (qs[..., 0] < features.HALF_TURN_W).sum() > 100         # the numpy fix-up is exercised
+    limbs = rot.normalize(rng.standard_normal((n, 4, 4)))
+    ref = features.decode_output(y, limbs, cfg)
+    got = features.decode_output(y, limbs, cfg, quats=qs)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=-1), 1.0, atol=1e-12)
+    assert (got[:, cfg["predicted_segments"], 0] >= 0).all()
+    for i in (0, 1, 150, 205, 399):                                  # the few-frame (live) path, half turns included
+        np.testing.assert_allclose(features.decode_output(y[i:i + 1], limbs[i:i + 1], cfg, quats=qs[i:i + 1]),
+                                   ref[i:i + 1], rtol=0, atol=1e-6)
+
+
+def test_shipped_models_decode_in_the_graph_like_numpy():
+    model = Model.load()
+    assert model.has_quats, "addon/models/default.onnx lacks rel_quats: python -m scripts.training.export_onnx --upgrade"
+    q, valid = synthetic.walking_take(2.0).sensors()
+    out = model.predict(q, valid)
+    x, _ = features.window_features(q, valid, model.config)
+    y, _ = model.run(x)
+    ref = features.decode_output(y, features.relative_limbs(q), model.config)
+    np.testing.assert_allclose(out.rel_quats, ref, rtol=0, atol=1e-9)
+    from addon.core import network
+    from scripts.training import export_onnx
+
+    assert network.QUAT_OUTPUT == export_onnx.QUAT_OUTPUT
+    paper = Model.load(DEFAULT_MODEL.with_name("paper.onnx"))
+    assert not paper.has_quats                                      # a quaternion-output model: left as it was
+
+
+def test_quaternion_output_is_not_added_to_quaternion_models_or_twice():
+    import onnx
+
+    m = onnx.load(str(DEFAULT_MODEL))
+    n = len(m.graph.node)
+    add_quaternion_output(m, CONFIGS["default"]["config"])
+    assert len(m.graph.node) == n and [o.name for o in m.graph.output].count(QUAT_OUTPUT) == 1
+    p = onnx.load(str(DEFAULT_MODEL.with_name("paper.onnx")))
+    add_quaternion_output(p, CONFIGS["paper"]["config"])
+    assert QUAT_OUTPUT not in [o.name for o in p.graph.output]
