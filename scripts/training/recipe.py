@@ -182,7 +182,7 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         tmp_model = Path(tmp) / "m.onnx"
-        export(tmp_model, net, mean, std, var_head)
+        export(tmp_model, net, mean, std, var_head, config=cfg)
         tmp_model.with_suffix(".json").write_text(json.dumps(meta))
         model = Model.load(tmp_model)
         if model.has_variance:  # the confidence modes' normaliser: the network's mean variance on validation
@@ -205,7 +205,7 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
             meta["metrics"]["noisy" if noisy else "clean"] = {m: v for (m, _), v in sc.items()}
         meta["metrics"]["test_frames"] = int(sum(t.n_frames for t in takes["test"]))
     meta["training"]["seconds"] = round(time.time() - t0, 1)
-    export(out, net, mean, std, var_head, doc=f"SparsePose {name} model; metadata in {out.with_suffix('.json').name}")
+    export(out, net, mean, std, var_head, config=cfg, doc=f"SparsePose {name} model; metadata in {out.with_suffix('.json').name}")
     tmp_meta = out.with_suffix(".json.tmp")
     tmp_meta.write_text(json.dumps(meta, indent=1))
     tmp_meta.replace(out.with_suffix(".json"))
