@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", type=Path, required=True)
     p.add_argument("--quick", action="store_true", help="a 10 s soak and a smaller batch set")
-    p.add_argument("--skip", nargs="*", default=[], choices=["offline", "live", "bake", "live_soak", "batch"])
+    p.add_argument("--skip", nargs="*", default=[], choices=["offline", "live", "live_decode", "bake", "live_soak", "batch"])
     args = p.parse_args(argv)
     model = Model.load()
     out: dict = {"model": model.path.name, "targets": TARGETS, "machine": {"cpus": os.cpu_count()}}
@@ -175,6 +175,12 @@ def main(argv: list[str] | None = None) -> int:
         files = sorted((data_root() / "cmu_iclone" / "002").glob("*.bvh"))[: 4 if args.quick else 8]
         return batch_bench.bench_batch(files or [ROOT / "samples"])
 
+    def live_decode():
+        from scripts.bench import live_bench
+
+        return live_bench.bench_live_step(n_frames=3000, protocol="xbus", model=model)
+
+    section("live_decode", live_decode)
     section("bake", bake)
     section("live_soak", soak)
     section("batch", batch)
