@@ -1,6 +1,7 @@
 """Samples from several ports → body frames, by device time (Xbus) or one line per frame (line protocol)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,16 +44,16 @@ def frame_from_packet(pkt: Packet, n_sensors: int = N_SENSORS) -> Frame:
 
 
 class _Open:
-    __slots__ = ("time", "quats", "valid", "host_first", "host_last", "host")
+    __slots__ = ("time", "quats", "valid", "vl", "host_first", "host_last", "host")
 
-    def __init__(self, time: float, n: int, host: float):
+    def __init__(self, time: float, n: int, host: float, blank: tuple[np.ndarray, np.ndarray, np.ndarray]):
         self.time = time
-        self.quats = np.zeros((n, 4))
-        self.quats[:, 0] = 1.0
-        self.valid = np.zeros(n, bool)
+        self.quats = blank[0].copy()  # identity rows
+        self.valid = blank[1].copy()  # all False
+        self.vl = [False] * n         # the same, as a list (cheap to test per sample)
         self.host_first = host
         self.host_last = host
-        self.host = np.full(n, np.nan)
+        self.host = blank[2].copy()   # nan
 
 
 class FrameAssembler:
@@ -77,16 +78,19 @@ class FrameAssembler:
         self.late = 0
         self.incomplete = 0  # frames emitted by the timeout while a connected sensor was missing
         self.clocks = PortClocks(n_sensors, self.period)
-        self._latest = np.full(n_sensors, -np.inf)
+        self._latest = [-math.inf] * n_sensors
         self._open: list[_Open] = []
-        self._last_emitted = -np.inf
+        self._last_emitted = -math.inf
+        q = np.zeros((n_sensors, 4))
+        q[:, 0] = 1.0
+        self._blank = (q, np.zeros(n_sensors, bool), np.full(n_sensors, np.nan))
 
     def set_connected(self, sensor: int, connected: bool) -> None:
         """Mark a sensor's port up or down; a returning sensor gets its clock offset again."""
         self.connected[sensor] = connected
         if not connected:
             self.clocks.reset(sensor)
-            self._latest[sensor] = -np.inf
+            self._latest[sensor] = -math.inf
 
     def add(self, sensor: int, device_time_s: float | None, quat: np.ndarray, host_time: float) -> None:
         """One sample of ``sensor`` at ``device_time_s`` (host time when the device sends none)."""
@@ -94,24 +98,28 @@ class FrameAssembler:
         self.connected[sensor] = True
         t = t_dev + self.clocks.shift(sensor, t_dev, host_time)
         half = 0.5 * self.period
-        self._latest[sensor] = max(self._latest[sensor], t)
+        if t > self._latest[sensor]:
+            self._latest[sensor] = t
         if t <= self._last_emitted + half:
             self.late += 1
             return
         slot = None
         for f in self._open:
-            if abs(f.time - t) < half and not f.valid[sensor]:
+            if abs(f.time - t) < half and not f.vl[sensor]:
                 slot = f
                 break
         if slot is None:
-            slot = _Open(t, self.n, host_time)
+            slot = _Open(t, self.n, host_time, self._blank)
             self._open.append(slot)
             self._open.sort(key=lambda f: f.time)
         slot.quats[sensor] = quat
         slot.valid[sensor] = True
+        slot.vl[sensor] = True
         slot.host[sensor] = host_time
-        slot.host_first = min(slot.host_first, host_time)
-        slot.host_last = max(slot.host_last, host_time)
+        if host_time < slot.host_first:
+            slot.host_first = host_time
+        if host_time > slot.host_last:
+            slot.host_last = host_time
 
     def add_packet(self, pkt: Packet, sensor: int) -> None:
         """An Xbus packet from the port bound to ``sensor``."""
@@ -122,10 +130,13 @@ class FrameAssembler:
         """Frames that are complete or timed out, oldest first."""
         out: list[Frame] = []
         half = 0.5 * self.period
+        connected = self.connected.tolist()
+        latest = self._latest
         while self._open:
             f = self._open[0]
-            waiting = self.connected & ~f.valid & (self._latest <= f.time + half)
-            if waiting.any():
+            edge = f.time + half
+            vl = f.vl
+            if any(connected[s] and not vl[s] and latest[s] <= edge for s in range(self.n)):
                 if now - f.host_first < self.timeout_s:
                     break
                 self.incomplete += 1

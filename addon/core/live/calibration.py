@@ -74,9 +74,35 @@ class Calibration:
         return self.pose == "none"
 
     def apply(self, sensor_quats: np.ndarray) -> np.ndarray:
-        """Calibrated global segment orientations ``[..., 5, 4]`` from raw sensor orientations."""
-        q = rot.multiply(self.heading, np.asarray(sensor_quats, float))
-        return rot.multiply(q, self.offsets)
+        """Calibrated global segment orientations ``[..., 5, 4]`` from raw sensor orientations.
+
+        ``q_heading ⊗ q ⊗ q_offset`` is linear in ``q``: one ``[4, 4]`` matrix per sensor (built
+        once per heading / offsets, rebuilt when either changes), one batched product per call.
+        """
+        q = np.asarray(sensor_quats, float)
+        m = self._matrices()
+        if m is None or q.shape[-2:] != m.shape[:1] + (4,):
+            return rot.multiply(rot.multiply(self.heading, q), self.offsets)
+        return (q[..., None, :] @ m)[..., 0, :]
+
+    def _matrices(self) -> np.ndarray | None:
+        """``[5, 4, 4]``: row quaternion ``q @ M[i] = q_heading ⊗ q ⊗ q_offset[i]`` (None for odd shapes)."""
+        h = np.asarray(self.heading, float)
+        o = np.asarray(self.offsets, float)
+        key = (h.shape, o.shape, h.tobytes(), o.tobytes())
+        cache = self.__dict__.get("_apply_cache")
+        if cache is not None and cache[0] == key:
+            return cache[1]
+        m = None
+        if h.shape == (4,) and o.ndim == 2 and o.shape[1] == 4:
+            w, x, y, z = h
+            left = np.array(((w, x, y, z), (-x, w, z, -y), (-y, -z, w, x), (-z, y, -x, w)))
+            ow, ox, oy, oz = o[:, 0], o[:, 1], o[:, 2], o[:, 3]
+            right = np.stack((np.stack((ow, ox, oy, oz), -1), np.stack((-ox, ow, -oz, oy), -1),
+                              np.stack((-oy, oz, ow, -ox), -1), np.stack((-oz, -oy, ox, ow), -1)), -2)
+            m = left @ right
+        self.__dict__["_apply_cache"] = (key, m)
+        return m
 
     def reset_heading(self, segment_quats: np.ndarray, pelvis_valid: bool = True) -> None:
         """Turn the world so the current calibrated pelvis ``segment_quats [5, 4]`` faces −Y again."""

@@ -20,6 +20,15 @@ from .. import rotations as rot
 LIVE_MODES = ("kalman", "kalman_conf", "ema", "one_euro", "none")
 
 
+def _left_multiply(p: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    """``p ⊗ rel`` for one quaternion ``p [4]`` and ``rel [K, 4]``: :func:`body.global_from_pelvis`
+    as one ``[K, 4] @ [4, 4]`` product (the left-multiplication matrix of ``p``), a few µs per frame
+    instead of ~30 ordered small-array operations."""
+    w, x, y, z = np.asarray(p, dtype=float).tolist()
+    m = np.array(((w, x, y, z), (-x, w, z, -y), (-y, -z, w, x), (-z, y, -x, w)))
+    return np.asarray(rel, dtype=float) @ m
+
+
 class Estimator(Protocol):
     """``step(sensor_quats [5, 4] calibrated global, valid [5]) -> (quats [23, 4] global, ok)``."""
 
@@ -106,7 +115,7 @@ class NetworkEstimator:
         rel = self._smooth(rel, var, ok)
         if valid[0]:
             self._pelvis = sensor_quats[0]
-        return body.global_from_pelvis(rel, self._pelvis), bool(ok)
+        return _left_multiply(self._pelvis, rel), bool(ok)
 
 
 def make_estimator(model=None, mode: str = "kalman", strength: float | None = None,

@@ -253,6 +253,7 @@ class XbusDecoder:
         self._seq = SeqTracker()
         self._stf_last: int | None = None
         self._stf_offset = 0
+        self._layout: _Layout | None = None  # the item layout of the last good MTData2 payload
 
     def _device_time(self, stf: int | None) -> float | None:
         if stf is None:
@@ -309,6 +310,15 @@ class XbusDecoder:
 
     def feed(self, data: bytes, host_time: float = 0.0) -> list[Packet]:
         """Decode what ``data`` completes (a partial frame waits for the next call)."""
+        n = len(data)
+        # fast path: nothing buffered and ``data`` is exactly one checksum-valid MTData2 frame
+        # (the usual read); anything else goes through the general framing below, unchanged
+        if (not self._buf and n >= 5 and data[0] == PREAMBLE and data[1] == BID_MASTER
+                and data[2] == MID_MTDATA2 and data[3] == n - 5 < 0xFF and data[3] <= self.max_payload
+                and not sum(data[1:]) & 0xFF):
+            self.stats.bytes += n
+            pkt = self._mtdata2(bytes(data[4:-1]), host_time)
+            return [] if pkt is None else [pkt]
         out: list[Packet] = []
         for mid, payload in self.messages(data):
             if mid == MID_MTDATA2:
@@ -322,7 +332,12 @@ class XbusDecoder:
         return out
 
     def _mtdata2(self, payload: bytes, host_time: float) -> Packet | None:
+        lay = self._layout
+        if lay is not None and len(payload) == lay.size and lay.heads.unpack(payload) == lay.want:
+            return self._fast(lay, payload, host_time)
         m = parse_mtdata2(payload)
+        if m is not None and m.quat is not None:
+            self._layout = _Layout.learn(payload)
         if m is None:
             self.stats.damaged += 1
             return None
@@ -338,3 +353,89 @@ class XbusDecoder:
         self.stats.packets += 1
         q = m.quat
         return Packet(m.packet_counter, t, _PORT_SENSOR, (q / math.sqrt(float(q @ q)))[None], host_time)
+
+    def _fast(self, lay: "_Layout", payload: bytes, host_time: float) -> Packet | None:
+        """:meth:`_mtdata2` for a payload with the learnt item layout (same checks, same counts)."""
+        v = lay.values.unpack(payload)
+        pc = v[lay.i_pc] if lay.i_pc is not None else None
+        if pc is not None:
+            self.stats.dropped += self._seq.update(pc)
+        t = self._device_time(v[lay.i_stf] if lay.i_stf is not None else None)
+        i = lay.i_quat
+        prec = lay.prec
+        if prec == FLOAT32 or prec == FLOAT64:
+            w, x, y, z = v[i:i + 4]
+        elif prec == FP1220:
+            w, x, y, z = (a / 1048576.0 for a in v[i:i + 4])
+        else:
+            a = v[i:i + 8]
+            w, x, y, z = (((a[k + 1] << 32) | a[k]) / 4294967296.0 for k in (0, 2, 4, 6))
+        if lay.coord != ENU:
+            w, x, y, z = to_enu(np.array((w, x, y, z)), lay.coord).tolist()
+        n2 = w * w + x * x + y * y + z * z
+        if not (math.isfinite(n2) and abs(math.sqrt(n2) - 1.0) <= 0.05):  # types.quat_ok
+            self.stats.damaged += 1
+            return None
+        self.stats.packets += 1
+        r = math.sqrt(n2)
+        return Packet(pc, t, _PORT_SENSOR, np.array(((w / r, x / r, y / r, z / r),)), host_time)
+
+
+_QUAT_FORMAT = {FLOAT32: "4f", FLOAT64: "4d", FP1220: "4i", FP1632: "IhIhIhIh"}
+
+
+class _Layout:
+    """One MTData2 item layout: a struct for the item headers, one for the values live mode reads.
+
+    A payload of the same size whose headers (XDI + size of every item) are the same bytes tiles
+    into the same items, so its values can be read with one precompiled ``struct`` call.
+    """
+
+    __slots__ = ("size", "heads", "want", "values", "i_pc", "i_stf", "i_quat", "prec", "coord")
+
+    @classmethod
+    def learn(cls, payload: bytes) -> "_Layout | None":
+        """The layout of a payload :func:`parse_mtdata2` accepted with a quaternion (None if unusual)."""
+        items = iter_items(payload)
+        if items is None:
+            return None
+        heads, vals = ">", ">"
+        idx = 0
+        lay = cls()
+        lay.i_pc = lay.i_stf = lay.i_quat = None
+        seen = set()
+        for xdi, data in items:
+            size = len(data)
+            heads += f"3s{size}x"
+            vals += "3x"
+            kind = xdi & 0xFFF0
+            key = "quat" if kind == XDI_QUATERNION else xdi
+            if key in seen and key in ("quat", XDI_PACKET_COUNTER, XDI_SAMPLE_TIME_FINE):
+                return None  # repeated items: leave them to the general parser
+            seen.add(key)
+            if xdi == XDI_PACKET_COUNTER and size == 2:
+                vals += "H"
+                lay.i_pc = idx
+                idx += 1
+            elif xdi == XDI_SAMPLE_TIME_FINE and size == 4:
+                vals += "I"
+                lay.i_stf = idx
+                idx += 1
+            elif kind == XDI_QUATERNION:
+                lay.prec, lay.coord = xdi & 0x3, xdi & 0xC
+                if lay.coord not in TO_ENU or size != 4 * VALUE_SIZE[lay.prec]:
+                    return None
+                vals += _QUAT_FORMAT[lay.prec]
+                lay.i_quat = idx
+                idx += 4 if lay.prec != FP1632 else 8
+            elif xdi in (XDI_PACKET_COUNTER, XDI_SAMPLE_TIME_FINE):
+                return None
+            else:
+                vals += f"{size}x"
+        if lay.i_quat is None:
+            return None
+        lay.size = len(payload)
+        lay.heads = struct.Struct(heads)
+        lay.values = struct.Struct(vals)
+        lay.want = lay.heads.unpack(payload)
+        return lay
