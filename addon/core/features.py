@@ -90,14 +90,20 @@ def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, p
     sq = forward_fill(sensor_quats, ok)
     rel = relative_limbs(sq, pelvis_relative)
     per_frame = frame_vectors(rel, config)
-    parts = []
-    for lag in config["window"]:  # a negative lag looks ahead (offline-only models)
-        idx = np.clip(np.arange(f) - int(lag), 0, max(f - 1, 0))
-        parts.append(per_frame[idx])
-    if config.get("gravity"):
-        g = np.tile([0.0, 0.0, 1.0], (f, 1)) if pelvis_relative else gravity_in_pelvis(sq[:, 0])
-        parts.append(g)
-    return np.concatenate(parts, axis=1).astype(np.float32), ok
+    d1 = per_frame.shape[1]
+    lags = [int(lag) for lag in config["window"]]
+    grav = bool(config.get("gravity"))
+    # filled column block by column block (cast on assignment): no float64 copy of the whole input
+    x = np.empty((f, d1 * len(lags) + (3 if grav else 0)), dtype=np.float32)
+    for j, lag in enumerate(lags):  # a negative lag looks ahead (offline-only models)
+        if lag == 0:
+            x[:, j * d1:(j + 1) * d1] = per_frame
+        else:
+            idx = np.clip(np.arange(f) - lag, 0, max(f - 1, 0))
+            x[:, j * d1:(j + 1) * d1] = per_frame[idx]
+    if grav:
+        x[:, d1 * len(lags):] = [0.0, 0.0, 1.0] if pelvis_relative else gravity_in_pelvis(sq[:, 0])
+    return x, ok
 
 
 def n_hinges(config: dict) -> int:

@@ -633,6 +633,9 @@ class KalmanResult:
     q_scale: float
     stats: dict
     buffers: tuple | None = None
+    #: a free contiguous buffer (the filter's input components) that :func:`rts_smooth` may take
+    #: for its output instead of fresh memory; taken once (set to None), only on the smoothing path.
+    scratch: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -719,11 +722,23 @@ def kalman_filter(
 
     Frames before a segment's first measurement keep the prior (identity).
     """
+    return _kalman_filter(z, params, dt, q_scale, r_var_t, valid, n_blocks, store_pred)
+
+
+def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_blocks=None, store_pred=True,
+                   row0: np.ndarray | None = None, keep_scratch: bool = False) -> KalmanResult:
+    """:func:`kalman_filter`; ``row0 [F, 4]``: the measurements of segment 0, replacing ``z[:, 0]``
+    (the pipeline's pelvis sensor) without a full-size copy of ``z``."""
     z = np.asarray(z, dtype=float)
     if z.ndim != 3 or z.shape[-1] != 4 or z.shape[0] == 0:
         raise ValueError(f"z must be [frames ≥ 1, K, 4], got {z.shape}")
     F, K = z.shape[:2]
-    zin, ok = sanitize(z, _valid_fk(valid, F, K))
+    vfk = _valid_fk(valid, F, K)
+    zin, ok = sanitize(z, vfk)
+    if row0 is not None:
+        r0, ok0 = sanitize(np.asarray(row0, dtype=float).reshape(F, 1, 4), None if vfk is None else vfk[:, :1])
+        ok = np.array(ok, copy=True) if not ok.flags.writeable else ok
+        ok[:, 0] = ok0[:, 0]
     r = _prepare_r(params, K, F, r_var_t)
     qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (K, 3))) for a in process_noise(params, dt, q_scale))
     all_ok = bool(ok.all())
@@ -736,13 +751,15 @@ def kalman_filter(
     plan = plan_blocks(F, warmup_frames(float(radius.max())), n_blocks)
     n_pad = plan.n_pad
     yc = padded_components(zin, n_pad, _IDENTITY)
+    if row0 is not None:
+        yc[:, :F, 0] = r0[:, 0].T
     k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]  # used once every row is ≥ T − 1
     outq = np.empty((4, n_pad, K))
     outp = np.empty((4, n_pad, K)) if store_pred else None
     outv = np.empty((3, n_pad, K))
 
     def step(s: State, idx: np.ndarray, wr) -> State:
-        y = np.take(yc, idx, axis=1)
+        y = yc[:, wr] if type(wr) is slice else np.take(yc, idx, axis=1)
         if idx[0] >= T - 1 and T < F:
             g0, g1 = k0_ss, k1_ss
         else:
@@ -772,7 +789,7 @@ def kalman_filter(
         quats=np.moveaxis(outq[:, :F], 0, -1), omega=np.moveaxis(outv[:, :F], 0, -1),
         quats_pred=np.moveaxis(outp[:, :F], 0, -1) if store_pred else None,
         P_pred=P_pred, P=P, gains=(k0, k1), valid=ok, dt=float(dt), q_scale=float(q_scale), stats=stats,
-        buffers=(outq, outp, outv),
+        buffers=(outq, outp, outv), scratch=yc if keep_scratch else None,
     )
 
 
@@ -830,7 +847,12 @@ def rts_smooth(
     k0, k1 = result.gains
     plan = plan_blocks(F - 1, warmup_frames(float(closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0)).max())), n_blocks)
     # written in place, frame t at row t; steps in the padding (t < 0) land in rows ≥ F (negative index)
-    out = np.empty((plan.n_pad + 1, K, 4))
+    n_out = (plan.n_pad + 1) * K * 4
+    scratch, result.scratch = result.scratch, None
+    if scratch is not None and scratch.flags.c_contiguous and scratch.dtype == np.float64 and scratch.size >= n_out:
+        out = scratch.reshape(-1)[:n_out].reshape(plan.n_pad + 1, K, 4)  # already-touched memory: no fresh pages
+    else:
+        out = np.empty((plan.n_pad + 1, K, 4))
     out[F - 1] = result.quats[F - 1]
     top = F - 2
 

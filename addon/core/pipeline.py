@@ -110,13 +110,12 @@ def resmooth(est: Estimate, mode: str, strength: float | None = None) -> Estimat
         strength = (est.strength_defaults or {}).get(mode, smoothing.DEFAULT_STRENGTH.get(mode, 0.5))
     # The pelvis row of the network output is the identity (it is the frame of the others); the global
     # pelvis sensor rides in that row through the same filter, so its noise is smoothed too.
-    z = est.network.rel_quats.copy()
-    z[:, 0] = est.pelvis_quats
-    out_z = smoothing.smooth(z, mode, float(strength), est.fps, est.filter_params,
-                             variance=est.network.variance, valid=est.network.valid)
+    out_z = smoothing._smooth(est.network.rel_quats, mode, float(strength), est.fps, est.filter_params,
+                              variance=est.network.variance, valid=est.network.valid, row0=est.pelvis_quats)
     pelvis = out_z[:, 0].copy()
     out_z[:, 0] = rot.identity()
-    quats = body.global_from_pelvis(out_z, pelvis)
+    # body.global_from_pelvis written in place (out_z is smooth's own fresh array): no full-size temporary
+    quats = rot.multiply_into(pelvis[:, None, :], out_z, out_z)
     out = replace(est, quats=quats, mode=mode, strength=float(strength))
     if est.reference_quats is not None:
         if est.reference_positions_m is None:  # computed once per take, reused by every re-smoothing

@@ -28,18 +28,57 @@ def normalize(q: np.ndarray) -> np.ndarray:
     return out
 
 
-def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a ⊗ b`` of ``[..., 4]`` arrays (broadcasting)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
+#: Rows per chunk of the large elementwise products: keeps every temporary small and reused
+#: (fresh pages of full-take temporaries cost more than the arithmetic on a one-hour take).
+_CHUNK_ELEMS = 1 << 15
+
+
+def _multiply_block(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
     out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
     out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
     out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+
+
+def multiply_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``a ⊗ b`` written to ``out`` (shape of the broadcast); ``out`` may be ``a`` or ``b`` itself.
+
+    Large inputs are done in chunks of leading rows (same numbers as :func:`multiply`).
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    shape = out.shape
+    if out.ndim < 2 or out.size <= 2 * _CHUNK_ELEMS:
+        if np.shares_memory(out, a) or np.shares_memory(out, b):
+            tmp = np.empty(shape)
+            _multiply_block(a, b, tmp)
+            out[...] = tmp
+        else:
+            _multiply_block(a, b, out)
+        return out
+    a = np.broadcast_to(a, shape)
+    b = np.broadcast_to(b, shape)
+    rows = max(1, _CHUNK_ELEMS // max(1, out[0].size // 4))
+    tmp = np.empty((rows,) + shape[1:])
+    for s in range(0, shape[0], rows):
+        e = min(shape[0], s + rows)
+        t = tmp[:e - s]
+        _multiply_block(a[s:e], b[s:e], t)
+        out[s:e] = t
     return out
+
+
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` of ``[..., 4]`` arrays (broadcasting)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    if out.ndim < 2 or out.size <= 2 * _CHUNK_ELEMS:
+        _multiply_block(a, b, out)
+        return out
+    return multiply_into(a, b, out)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -269,11 +269,22 @@ def smooth(
         variance: ``[F, K, 3]`` (or broadcastable) the network's variance estimate, rad² (``*_conf`` modes).
         valid: ``[F]`` or ``[F, K]``; False frames are bridged (prediction / hold).
     """
+    return _smooth(rel_quats, mode, strength, fps, params, variance, valid)
+
+
+def _smooth(rel_quats, mode, strength=None, fps=60.0, params=None, variance=None, valid=None,
+            row0: np.ndarray | None = None) -> np.ndarray:
+    """:func:`smooth` of ``rel_quats`` with segment 0 replaced by ``row0 [F, 4]`` when given
+    (the pipeline's pelvis sensor; the Kalman modes take it without a full-size copy)."""
     _check_mode(mode)
     q = np.asarray(rel_quats, dtype=float)
     if q.ndim != 3 or q.shape[-1] != 4:
         raise ValueError(f"rel_quats must be [frames, segments, 4], got {q.shape}")
     F, K = q.shape[:2]
+    if row0 is not None and (mode not in KALMAN_MODES or F == 0):
+        q = q.copy()
+        q[:, 0] = row0
+        row0 = None
     if F == 0:
         return q.copy()
     s = DEFAULT_STRENGTH[mode] if strength is None else strength
@@ -296,7 +307,8 @@ def smooth(
             r_var_t = conf_r_var(params, var, ref)
         qs = strength_to_q_scale(s)
         rts = mode.startswith("rts")
-        res = kf.kalman_filter(q, params, 1.0 / fps, q_scale=qs, r_var_t=r_var_t, valid=v, store_pred=rts)
+        res = kf._kalman_filter(q, params, 1.0 / fps, q_scale=qs, r_var_t=r_var_t, valid=v, store_pred=rts, row0=row0,
+                                keep_scratch=rts)
         return kf.rts_smooth(res) if rts else np.ascontiguousarray(res.quats)
     zin, ok = kf.sanitize(q, v)
     if mode == "ema":

@@ -1,0 +1,63 @@
+"""The pipeline's copy-free paths give the numbers of the straightforward composition."""
+import numpy as np
+import pytest
+
+from addon.core import body, kalman, pipeline, smoothing, synthetic
+from addon.core import rotations as rot
+from addon.core.network import Model
+
+
+def _reference_resmooth(est, mode, strength):
+    """resmooth as first written: copy, replace the pelvis row, smooth, compose globally."""
+    z = est.network.rel_quats.copy()
+    z[:, 0] = est.pelvis_quats
+    out_z = smoothing.smooth(z, mode, strength, est.fps, est.filter_params,
+                             variance=est.network.variance, valid=est.network.valid)
+    pelvis = out_z[:, 0].copy()
+    out_z[:, 0] = rot.identity()
+    return body.global_from_pelvis(out_z, pelvis)
+
+
+@pytest.fixture(scope="module")
+def est():
+    take = synthetic.walking_take(70.0)  # > 4096 frames: blocked recursions and chunked products
+    sensors, valid = take.sensors()
+    valid = valid.copy()
+    valid[1000:1010, 0] = False  # a pelvis gap and a limb gap
+    valid[2000:2005, 2] = False
+    rec = type(take)("rec", take.fps, sensor_quats=sensors, sensor_valid=valid, offsets_m=take.offsets())
+    return pipeline.estimate(rec, Model.load(), mode="rts")
+
+
+@pytest.mark.parametrize("mode", ["rts", "kalman", "rts_conf", "ema", "none"])
+def test_resmooth_matches_reference(est, mode):
+    before = est.network.rel_quats.copy()
+    out = pipeline.resmooth(est, mode, 0.6)
+    ref = _reference_resmooth(est, mode, 0.6)
+    assert np.array_equal(est.network.rel_quats, before)  # the network output is never written
+    np.testing.assert_allclose(out.quats, ref, rtol=0, atol=1e-12)
+    again = pipeline.resmooth(est, mode, 0.6)
+    assert np.array_equal(again.quats, out.quats) and not np.shares_memory(again.quats, out.quats)
+
+
+def test_chunked_multiply_matches_small_blocks():
+    rng = np.random.default_rng(3)
+    a = rot.normalize(rng.normal(size=(5000, 1, 4)))
+    b = rot.normalize(rng.normal(size=(5000, 23, 4)))
+    small = np.concatenate([rot.multiply(a[i:i + 7], b[i:i + 7]) for i in range(0, 5000, 7)])
+    assert np.array_equal(rot.multiply(a, b), small)
+    inplace = b.copy()
+    rot.multiply_into(a, inplace, inplace)
+    assert np.array_equal(inplace, small)
+
+
+def test_rts_scratch_is_taken_once():
+    rng = np.random.default_rng(4)
+    z = rot.normalize(rng.normal(scale=0.05, size=(6000, 3, 4)) + [1.0, 0.0, 0.0, 0.0])
+    params = kalman.FilterParams.default(3)
+    res = kalman._kalman_filter(z, params, 1 / 60, q_scale=0.3, keep_scratch=True)
+    first = kalman.rts_smooth(res)
+    second = kalman.rts_smooth(res)
+    assert res.scratch is None and not np.shares_memory(first, second)
+    plain = kalman.rts_smooth(kalman.kalman_filter(z, params, 1 / 60, q_scale=0.3))
+    assert np.array_equal(first, plain) and np.array_equal(second, plain)
