@@ -654,8 +654,16 @@ def sanitize(z: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.nd
     marked invalid become the identity (a copy is made only then). Rows are not normalised:
     the filter sees a measurement only through ``Log(q̂⁻⁻¹ ⊗ z)``, which ignores its norm.
     """
-    n2 = np.einsum("...i,...i->...", z, z)
-    ok = np.isfinite(n2) & (n2 > 1e-12)
+    rows = max(1, (1 << 16) // max(1, math.prod(z.shape[1:]))) if z.ndim >= 2 else 0
+    if z.ndim >= 2 and z.shape[0] > 2 * rows:  # a long take: chunks, so that no full-size temporary is made
+        ok = np.empty(z.shape[:-1], bool)
+        for s in range(0, z.shape[0], rows):
+            n2 = np.einsum("...i,...i->...", z[s:s + rows], z[s:s + rows])
+            np.isfinite(n2, out=ok[s:s + rows])
+            ok[s:s + rows] &= n2 > 1e-12
+    else:
+        n2 = np.einsum("...i,...i->...", z, z)
+        ok = np.isfinite(n2) & (n2 > 1e-12)
     if valid is not None:
         ok &= valid
     if not ok.all():
