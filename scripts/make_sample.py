@@ -22,7 +22,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 SAMPLES = ROOT / "samples"
-SECONDS = 8.0
+SECONDS = 7.0
 SEED = 0
 NAME = "walk"
 
