@@ -32,6 +32,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from . import kalman as kf
+from .kalman_step import KalmanStep
 from . import rotations as rot
 
 MODES: tuple[str, ...] = ("none", "kalman", "rts", "kalman_conf", "rts_conf", "ema", "one_euro")
@@ -363,7 +364,7 @@ class _OneEuroStream(_Stream):
 
 class _KalmanStream:
     def __init__(self, params: kf.FilterParams, fps: float, q_scale: float, conf: bool):
-        self.kf = kf.KalmanStep(params, 1.0 / fps, q_scale)
+        self.kf = KalmanStep(params, 1.0 / fps, q_scale)
         self.params = params
         self.conf = conf
         self._var_sum = None

@@ -186,11 +186,11 @@ def bench_step_latency(params=None, fps: float = 60.0, n: int = 5000, q_scale: f
     _path()
     import numpy as np
 
-    from addon.core import kalman as kf
+    from addon.core.kalman_step import KalmanStep
 
     params = default_params() if params is None else params
     z = synthetic_take(n, fps, seed=1)
-    st = kf.KalmanStep(params, 1.0 / fps, q_scale)
+    st = KalmanStep(params, 1.0 / fps, q_scale)
     for i in range(min(200, n)):
         st.step(z[i])
     times = np.empty(n)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from addon.core import kalman as kf
+from addon.core.kalman_step import KalmanStep
 from addon.core import metrics as mt
 from addon.core import rotations as rot
 
@@ -111,7 +112,7 @@ def test_step_form_equals_batch_form():
     p = _params(K, 30.0)
     for kwargs in ({}, {"valid": valid}, {"valid": valid, "r_var_t": r_t}):
         res = kf.kalman_filter(z, p, DT, q_scale=0.7, **kwargs)
-        st = kf.KalmanStep(p, DT, q_scale=0.7)
+        st = KalmanStep(p, DT, q_scale=0.7)
         out = np.stack([
             st.step(z[i], None if "r_var_t" not in kwargs else r_t[i], True if "valid" not in kwargs else valid[i])
             for i in range(F)
@@ -129,7 +130,7 @@ def test_blocked_recursion_equals_the_sequential_loop_even_when_a_warmup_fails()
     blk = kf.kalman_filter(z, p, DT)
     assert blk.stats["blocks"] > 1
     np.testing.assert_allclose(blk.quats, seq.quats, atol=1e-10)
-    st = kf.KalmanStep(p, DT)
+    st = KalmanStep(p, DT)
     np.testing.assert_allclose(np.stack([st.step(z[i]) for i in range(F)]), blk.quats, atol=1e-9)
     np.testing.assert_allclose(kf.rts_smooth(blk), kf.rts_smooth(seq, n_blocks=1), atol=1e-10)
     # a dropout across block starts: the warm-up there sees no measurements and must be re-run
