@@ -11,48 +11,107 @@ import numpy as np
 from .kalman import _TINY, FilterParams, _prepare_r, initial_covariance, process_noise
 
 
-def _exp_s(x: float, y: float, z: float) -> tuple:
-    a = math.sqrt(x * x + y * y + z * z)
-    k = math.sin(0.5 * a) / a if a > 0.0 else 0.5
-    return math.cos(0.5 * a), x * k, y * k, z * k
+def _product_tables(rows: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Index and sign tables ``(ia [4, 4], ib [4, 4], sign [4, 4, 1])`` of a quaternion product.
+
+    ``rows`` spells each output component as four signed terms, e.g. ``"+ww-xx-yy-zz"``. Tables
+    are term-first: ``(a.take(ia, 0) * b.take(ib, 0) * sign).sum(0)`` adds term 0, 1, 2, 3 of
+    every component left to right (``x - y`` is ``x + (-y)`` exactly), so the products give the
+    floating-point numbers of the scalar formulas.
+    """
+    ia, ib, sign = np.zeros((4, 4), int), np.zeros((4, 4), int), np.zeros((4, 4, 1))
+    for o, row in enumerate(rows):
+        for t in range(4):
+            s, x, y = row[3 * t:3 * t + 3]
+            ia[t, o], ib[t, o], sign[t, o, 0] = "wxyz".index(x), "wxyz".index(y), 1.0 if s == "+" else -1.0
+    return ia, ib, sign
+
+
+#: ``a ⊗ b`` and ``conj(a) ⊗ b``, term order as in :func:`kalman.qmul_c`.
+_MUL = _product_tables(("+ww-xx-yy-zz", "+wx+xw+yz-zy", "+wy-xz+yw+zx", "+wz+xy-yx+zw"))
+_CONJ_MUL = _product_tables(("+ww+xx+yy+zz", "+wx-xw-yz+zy", "+wy+xz-yw-zx", "+wz-xy+yx-zw"))
+_IDENTITY = np.array([[1.0], [0.0], [0.0], [0.0]])
+
+
+def _product(a: np.ndarray, b: np.ndarray, tables: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """A quaternion product of component-first ``a, b [4, K]`` (see :func:`_product_tables`)."""
+    ia, ib, sign = tables
+    m = a.take(ia, 0)
+    m *= b.take(ib, 0)
+    m *= sign
+    return m.sum(0)  # over the outer axis: sequential, term 0 + term 1 + term 2 + term 3
+
+
+def _norm3(v: np.ndarray) -> np.ndarray:
+    """``sqrt(x² + y² + z²)`` of component-first ``v [3, K]``, summed left to right."""
+    return np.sqrt((v * v).sum(0))
+
+
+def _exp(v: np.ndarray) -> np.ndarray:
+    """``Exp(v)`` of rotation vectors ``v [3, K]`` → ``[4, K]`` (``sin(a/2)/a`` taken as 1/2 at 0)."""
+    a = _norm3(v)
+    h = 0.5 * a
+    k = np.sin(h)
+    k /= np.maximum(a, _TINY)  # the same quotient wherever a > 0 (then a > 1e-162)
+    if 0.0 in a.tolist():
+        k[a == 0.0] = 0.5
+    out = np.empty((4,) + a.shape)
+    np.cos(h, out=out[0])
+    np.multiply(v, k, out=out[1:])
+    return out
+
+
+def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Elementwise ``math.atan2``: numpy's SIMD ``arctan2`` can differ from libm in the last bit."""
+    return np.array([math.atan2(a, b) for a, b in zip(y.tolist(), x.tolist())])
 
 
 class KalmanStep:
     """The same filter one sample at a time (live mode); state kept inside.
 
     ``step(z [K, 4], r_var [K, 3] | None, ok)`` returns the filtered ``[K, 4]``; fed the frames of
-    a take it gives the numbers :func:`kalman_filter` gives (to ~1e-12). For one frame of 23
-    segments plain Python floats are faster than numpy calls on tiny arrays, so the step is a
-    scalar loop over segments and axes with the batch form's exact operation order.
+    a take it gives the numbers :func:`kalman_filter` gives (to ~1e-12). The state is stored
+    component-first (``q [4, K]``, ``v [3, K]``, covariances ``[3, K]``) so that each step is a
+    few numpy calls over all segments, with the batch form's exact operation order.
+
+    The covariance recursion does not depend on the data: with every segment measured and the
+    stored ``R`` it converges to its steady state, after which the gains are constant. Once one
+    step leaves the covariances unchanged (to 1e-15 relative: a few axes end in a last-bit cycle
+    rather than on a fixed point) the recursion is skipped and the last gains are reused, until
+    a missing measurement or a per-sample ``r_var`` makes it move again.
     """
+
+    #: Relative change of every covariance below which the recursion counts as converged.
+    STEADY_RTOL = 1e-15
 
     def __init__(self, params: FilterParams, dt: float, q_scale: float = 1.0):
         self.params = params
         self.dt = float(dt)
         self.q_scale = float(q_scale)
         self.K = int(np.asarray(params.r_var).shape[0])
-        q00, q01, q11 = (np.broadcast_to(a, (self.K, 3)) for a in process_noise(params, dt, q_scale))
-        self._qn = [[(float(q00[k, i]), float(q01[k, i]), float(q11[k, i])) for i in range(3)] for k in range(self.K)]
-        self._r = _prepare_r(params, self.K, 1, None).tolist()
+        self._qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (self.K, 3)).T, dtype=float)
+                         for a in process_noise(params, dt, q_scale))
+        self._r = np.ascontiguousarray(_prepare_r(params, self.K, 1, None).T)
         self.reset()
 
     def reset(self) -> None:
         """Back to the prior (identity, zero velocity, uninformative covariance)."""
-        p = initial_covariance((1,), self.dt)
-        self._q = [[1.0, 0.0, 0.0, 0.0] for _ in range(self.K)]
-        self._v = [[0.0, 0.0, 0.0] for _ in range(self.K)]
-        self._P = [[[float(p[0][0]), float(p[1][0]), float(p[2][0])] for _ in range(3)] for _ in range(self.K)]
+        self._q = np.zeros((4, self.K))
+        self._q[0] = 1.0
+        self._v = np.zeros((3, self.K))
+        self._P = tuple(np.array(p) for p in initial_covariance((3, self.K), self.dt))
+        self._gains: tuple[np.ndarray, np.ndarray] | None = None  # (k0, k1) [3, K] once steady
         self.n = 0
 
     @property
     def quats(self) -> np.ndarray:
         """Current filtered orientation ``[K, 4]``."""
-        return np.array(self._q)
+        return self._q.T.copy()
 
     @property
     def omega(self) -> np.ndarray:
         """Current angular velocity ``[K, 3]``, rad/s."""
-        return np.array(self._v) / self.dt
+        return self._v.T / self.dt
 
     def step(self, z: np.ndarray, r_var: np.ndarray | None = None, ok: bool | np.ndarray = True) -> np.ndarray:
         """Filter one sample ``z [K, 4]``; ``ok`` False (or False per segment, ``[K]``) = predict only."""
@@ -61,46 +120,56 @@ class KalmanStep:
         good = np.isfinite(n2) & (n2 > 1e-12)
         if ok is not True:
             good &= np.broadcast_to(np.asarray(ok, bool), (self.K,))
-        zl = zz.tolist()
-        gl = good.tolist()
-        rl = self._r if r_var is None else np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3)).tolist()
-        for k in range(self.K):
-            g = 1.0 if gl[k] else 0.0
-            yw, yx, yy, yz = zl[k] if gl[k] else (1.0, 0.0, 0.0, 0.0)
-            v = self._v[k]
-            aw, ax, ay, az = self._q[k]
-            bw, bx, by, bz = _exp_s(v[0], v[1], v[2])
-            # predict: q⁻ = q ⊗ Exp(v)
-            pw = aw * bw - ax * bx - ay * by - az * bz
-            px = aw * bx + ax * bw + ay * bz - az * by
-            py = aw * by - ax * bz + ay * bw + az * bx
-            pz = aw * bz + ax * by - ay * bx + az * bw
-            # innovation z = Log(q⁻⁻¹ ⊗ y)
-            dw = pw * yw + px * yx + py * yy + pz * yz
-            dx = pw * yx - px * yw - py * yz + pz * yy
-            dy = pw * yy + px * yz - py * yw - pz * yx
-            dz = pw * yz - px * yy + py * yx - pz * yw
-            sn = math.sqrt(dx * dx + dy * dy + dz * dz)
-            kk = math.atan2(sn, abs(dw)) * math.copysign(2.0, dw) / max(sn, _TINY)
-            zv = (dx * kk, dy * kk, dz * kk)
-            th = [0.0, 0.0, 0.0]
-            Pk, qk, rk = self._P[k], self._qn[k], rl[k]
-            for i in range(3):
-                p00, p01, p11 = Pk[i]
-                q00, q01, q11 = qk[i]
-                r = rk[i]
-                pp11 = p11 + q11
-                pp01 = p01 + p11 + q01
-                pp00 = p00 + 2.0 * p01 + p11 + q00
-                inv = 1.0 / (pp00 + r)
-                k0 = pp00 * inv * g
-                k1 = pp01 * inv * g
-                a = (r * inv) * g + (1.0 - g)
-                Pk[i] = [a * pp00, a * pp01, pp11 - k1 * pp01]
-                th[i] = k0 * zv[i]
-                v[i] = v[i] + k1 * zv[i]
-            bw, bx, by, bz = _exp_s(th[0], th[1], th[2])
-            self._q[k] = [pw * bw - px * bx - py * by - pz * bz, pw * bx + px * bw + py * bz - pz * by,
-                          pw * by - px * bz + py * bw + pz * bx, pw * bz + px * by - py * bx + pz * bw]
+        all_good = bool(good.all())
+        y = zz.T if all_good else np.where(good, zz.T, _IDENTITY)
+        # predict: q⁻ = q ⊗ Exp(v); innovation z = Log(q⁻⁻¹ ⊗ y), the short path
+        p = _product(self._q, _exp(self._v), _MUL)
+        d = _product(p, y, _CONJ_MUL)
+        sn = _norm3(d[1:])
+        kk = _atan2(sn, np.abs(d[0]))
+        kk *= np.copysign(2.0, d[0])
+        kk /= np.maximum(sn, _TINY)
+        zv = d[1:] * kk
+        if r_var is not None:
+            r = np.ascontiguousarray(np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3)).T)
+        else:
+            r = self._r
+        if self._gains is not None and all_good and r_var is None:
+            k0, k1 = self._gains
+        else:
+            k0, k1 = self._update_covariance(r, good, all_good and r_var is None)
+        self._v = self._v + k1 * zv
+        self._q = _product(p, _exp(k0 * zv), _MUL)
         self.n += 1
-        return np.array(self._q)
+        return self._q.T.copy()
+
+    def _update_covariance(self, r: np.ndarray, good: np.ndarray, steady_candidate: bool) -> tuple[np.ndarray, np.ndarray]:
+        """One step of the covariance recursion (``good [K]``: measured segments); the gains ``(k0, k1)``.
+
+        ``steady_candidate``: every segment measured with the stored ``R``; when the covariances
+        then no longer change the gains are kept for the following steps.
+        """
+        p00, p01, p11 = self._P
+        q00, q01, q11 = self._qn
+        g = good.astype(float)
+        pp11 = p11 + q11
+        pp01 = p01 + p11
+        pp01 += q01
+        pp00 = p00 + 2.0 * p01
+        pp00 += p11
+        pp00 += q00
+        inv = 1.0 / (pp00 + r)
+        k0 = pp00 * inv
+        k0 *= g
+        k1 = pp01 * inv
+        k1 *= g
+        a = r * inv
+        a *= g
+        a += 1.0 - g
+        new = (a * pp00, a * pp01, pp11 - k1 * pp01)
+        if steady_candidate and all(np.all(np.abs(n - o) <= self.STEADY_RTOL * np.abs(o)) for n, o in zip(new, self._P)):
+            self._gains = (k0, k1)
+        else:
+            self._gains = None
+        self._P = new
+        return k0, k1
