@@ -34,7 +34,7 @@ def resmooth_object(obj: bpy.types.Object, context=None, mode: str | None = None
     t0 = time.perf_counter()
     s = obj.sparsepose
     est = estimate_of(obj)
-    mode = modes.usable(mode or s.smoothing_mode, est.network.variance is not None)
+    mode = modes.usable(mode or s.smoothing_mode, est.network.has_variance)
     strength = s.smoothing_strength if strength is None else strength
     new = pipeline.resmooth(est, mode, float(strength))
     importer.bake_estimate(obj, new, frame_start=s.frame_start, fps=s.scene_fps, new_action=False,

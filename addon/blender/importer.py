@@ -246,7 +246,7 @@ def build(context, est, options: ImportOptions, source: str = "", progress=None)
             s.height_m = options.height_m or 0.0
             s.frame_start = int(options.frame_start)
             s.scene_fps = fps
-            s.has_confidence = est.network.variance is not None
+            s.has_confidence = est.network.has_variance
             s.smoothing_mode = est.mode
             s.smoothing_strength = est.strength
         state.put(obj, est)

@@ -725,8 +725,8 @@ def kalman_filter(
         r_var_t: ``[F, K, 3]`` time-varying measurement variance (rad²) replacing ``params.r_var``.
         valid: ``[F, K]`` or ``[F]``, False where a measurement is missing: predict only.
         n_blocks: force the number of parallel blocks (1 = the plain sequential loop; for tests).
-        store_pred: keep the predicted nominal states (``quats_pred``), which :func:`rts_smooth`
-            needs; False saves memory and time when only the causal output is wanted.
+        store_pred: keep the predicted nominal states (``quats_pred``) for inspection; False saves
+            memory and time (:func:`rts_smooth` recomputes the predictions from ``quats`` and ``omega``).
 
     Frames before a segment's first measurement keep the prior (identity).
     """
@@ -835,13 +835,11 @@ def rts_smooth(
         raise ValueError(f"rts_smooth: dt {dt} differs from the filter's {result.dt}")
     if q_scale is not None and abs(q_scale - result.q_scale) > 1e-12 * result.q_scale:
         raise ValueError(f"rts_smooth: q_scale {q_scale} differs from the filter's {result.q_scale}")
-    if result.quats_pred is None:
-        raise ValueError("rts_smooth needs the predicted states: run kalman_filter with store_pred=True")
     F, K = result.quats.shape[:2]
     if result.buffers is not None:
-        qfc, qpc, omc = result.buffers  # np.take copies non-contiguous arrays whole: use the buffers
+        qfc, _, omc = result.buffers  # np.take copies non-contiguous arrays whole: use the buffers
     else:
-        qfc, qpc, omc = (np.ascontiguousarray(np.moveaxis(a, -1, 0)) for a in (result.quats, result.quats_pred, result.omega))
+        qfc, omc = (np.ascontiguousarray(np.moveaxis(a, -1, 0)) for a in (result.quats, result.omega))
     dt_ = result.dt
     if F == 1:
         return np.ascontiguousarray(result.quats)
@@ -875,14 +873,15 @@ def rts_smooth(
         else:
             ci = np.minimum(t, T - 1)
             c00, c01, c10, c11 = (np.take(c, ci, axis=1) for c in C)
-        a = np.take(qpc, t + 1, axis=1)
-        dth = qlog_c(*qconjmul_c((a[0], a[1], a[2], a[3]), s[:4]))
+        b = np.take(qfc, t, axis=1)
+        b = (b[0], b[1], b[2], b[3])
         v = np.take(omc, t, axis=1)
         v *= dt_
+        a = qmul_c(b, qexp_c(v[0], v[1], v[2]))  # the prediction q̂⁻_t+1 = q̂_t ⊗ Exp(v̂_t), recomputed (not stored)
+        dth = qlog_c(*qconjmul_c(a, s[:4]))
         dv = (s[4] - v[0], s[5] - v[1], s[6] - v[2])
         e = qexp_c(*(c00[i] * dth[i] + c01[i] * dv[i] for i in range(3)))
-        b = np.take(qfc, t, axis=1)
-        qs = qmul_c((b[0], b[1], b[2], b[3]), e)
+        qs = qmul_c(b, e)
         out[top - idx] = np.stack(qs, axis=-1)
         return qs + tuple(v[i] + c10[i] * dth[i] + c11[i] * dv[i] for i in range(3))
 

@@ -11,8 +11,8 @@ subject-wise split, the filter's R and Q estimates and the measured metrics.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -27,18 +27,43 @@ MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 DEFAULT_MODEL = MODELS_DIR / "default.onnx"
 
 
-@dataclass
 class NetworkOutput:
     """What the network said about a take.
 
     rel_quats: ``[F, 23, 4]`` pelvis-relative segment orientations.
     variance: ``[F, 23, 3]`` rad², the network's own error variance per segment and axis, or None.
+        Only the ``*_conf`` modes read it, so a batch prediction keeps the raw ``log_var``
+        (float32, a fifth of the size) and expands it on first access.
     valid: ``[F]`` False where a sensor was missing (the smoother bridges these frames).
     """
 
-    rel_quats: np.ndarray
-    variance: np.ndarray | None
-    valid: np.ndarray
+    def __init__(self, rel_quats: np.ndarray, variance: np.ndarray | None, valid: np.ndarray,
+                 log_var: np.ndarray | None = None,
+                 expand: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self.rel_quats = rel_quats
+        self.valid = valid
+        self._variance = variance
+        self._log_var = log_var if variance is None else None
+        self._expand = expand
+
+    @property
+    def has_variance(self) -> bool:
+        """Whether the model gave a variance (without expanding it)."""
+        return self._variance is not None or self._log_var is not None
+
+    @property
+    def variance(self) -> np.ndarray | None:
+        if self._variance is None and self._log_var is not None:
+            self._variance = self._expand(self._log_var)
+            self._log_var = None
+        return self._variance
+
+    def head(self, n: int) -> "NetworkOutput":
+        """The first ``n`` frames (views; a variance not yet expanded stays unexpanded)."""
+        if self._variance is not None:
+            return NetworkOutput(self.rel_quats[:n], self._variance[:n], self.valid[:n])
+        lv = None if self._log_var is None else self._log_var[:n]
+        return NetworkOutput(self.rel_quats[:n], None, self.valid[:n], lv, self._expand)
 
 
 def metadata_path(model_path: Path) -> Path:
@@ -131,14 +156,24 @@ class Model:
         n = x.shape[0]
         limbs = features.relative_limbs(features.forward_fill(sensor_quats, ok), pelvis_relative)
         rel = np.empty((n, body.N_SEGMENTS, 4))
-        var = np.empty((n, body.N_SEGMENTS, 3)) if self.has_variance else None
+        log_var = None
         for s in range(0, n, chunk):
             e = min(n, s + chunk)
             y, lv, qs = self._run_all(x[s:e])
             self._decode(y, qs, limbs[s:e], out=rel[s:e])
-            if var is not None:
-                self._variance(lv, e - s, out=var[s:e])
-        return NetworkOutput(rel, var, ok)
+            if lv is not None:
+                if log_var is None:
+                    log_var = np.empty((n, lv.shape[1]), dtype=lv.dtype)
+                log_var[s:e] = lv
+        return NetworkOutput(rel, None, ok, log_var, self._expand_variance)
+
+    def _expand_variance(self, log_var: np.ndarray, chunk: int = 4096) -> np.ndarray:
+        """``[F, 23, 3]`` variance from a whole take's ``log_var``, chunk by chunk (no full-size float64 temporaries)."""
+        n = log_var.shape[0]
+        var = np.empty((n, body.N_SEGMENTS, 3))
+        for s in range(0, n, chunk):
+            self._variance(log_var[s:s + chunk], min(n, s + chunk) - s, out=var[s:s + chunk])
+        return var
 
     def stream(self, pelvis_relative: bool = False):
         """A streaming estimator (:class:`.network_stream.NetworkStream`) with its own window state (live mode)."""

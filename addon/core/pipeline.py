@@ -81,7 +81,7 @@ def estimate(take: Take, model: Model, mode: str = "rts", strength: float | None
         n = min(ref.n_frames, take.n_frames)
         if n < take.n_frames:
             take = take.slice(0, n)
-            net = NetworkOutput(net.rel_quats[:n], None if net.variance is None else net.variance[:n], net.valid[:n])
+            net = net.head(n)
             pelvis = pelvis[:n]
         ref = ref.slice(0, n)
     if height_m or ref is None:
@@ -110,8 +110,9 @@ def resmooth(est: Estimate, mode: str, strength: float | None = None) -> Estimat
         strength = (est.strength_defaults or {}).get(mode, smoothing.DEFAULT_STRENGTH.get(mode, 0.5))
     # The pelvis row of the network output is the identity (it is the frame of the others); the global
     # pelvis sensor rides in that row through the same filter, so its noise is smoothed too.
+    variance = est.network.variance if mode in smoothing.CONF_MODES else None  # expanded only when used
     out_z = smoothing._smooth(est.network.rel_quats, mode, float(strength), est.fps, est.filter_params,
-                              variance=est.network.variance, valid=est.network.valid, row0=est.pelvis_quats)
+                              variance=variance, valid=est.network.valid, row0=est.pelvis_quats)
     pelvis = out_z[:, 0].copy()
     out_z[:, 0] = rot.identity()
     # body.global_from_pelvis written in place (out_z is smooth's own fresh array): no full-size temporary

@@ -308,7 +308,7 @@ def _smooth(rel_quats, mode, strength=None, fps=60.0, params=None, variance=None
             r_var_t = conf_r_var(params, var, ref)
         qs = strength_to_q_scale(s)
         rts = mode.startswith("rts")
-        res = kf._kalman_filter(q, params, 1.0 / fps, q_scale=qs, r_var_t=r_var_t, valid=v, store_pred=rts, row0=row0,
+        res = kf._kalman_filter(q, params, 1.0 / fps, q_scale=qs, r_var_t=r_var_t, valid=v, store_pred=False, row0=row0,
                                 keep_scratch=rts)
         return kf.rts_smooth(res) if rts else np.ascontiguousarray(res.quats)
     zin, ok = kf.sanitize(q, v)
