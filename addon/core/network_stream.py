@@ -27,19 +27,71 @@ for _col, _terms in enumerate(((("yy", -2), ("zz", -2)), (("xy", 2), ("wz", -2))
 _MAT_ONE = np.array([1.0, 0, 0, 0, 1, 0, 0, 0, 1])
 
 
-class NetworkStream:
-    """One sample at a time; gives the same numbers as :meth:`Model.predict` on the same samples."""
+class _BoundRun:
+    """One onnxruntime call per sample into preallocated buffers (IOBinding; ~6 µs less per call).
 
-    def __init__(self, model: "Model", pelvis_relative: bool = False) -> None:
+    The input is an ``OrtValue`` over :attr:`x` (write features there before :meth:`run`); the
+    outputs land in the arrays of :attr:`outputs`, overwritten by every run, in the order of
+    ``Model._outputs`` (so :meth:`run` returns what ``Model._run_all`` returns, same numbers).
+    """
+
+    _DTYPES = {"tensor(float)": np.float32, "tensor(double)": np.float64}
+
+    def __init__(self, model: "Model") -> None:
+        import onnxruntime as ort
+
+        session = model._session
+        (inp,) = session.get_inputs()
+        self.x = np.zeros((1, int(inp.shape[1])), np.float32)
+        self._io = session.io_binding()
+        self._io.bind_ortvalue_input(inp.name, ort.OrtValue.ortvalue_from_numpy(self.x))
+        info = {o.name: o for o in session.get_outputs()}
+        self.outputs = []
+        for name in model._outputs:
+            o = info[name]
+            buf = np.empty([1] + [int(d) for d in o.shape[1:]], self._DTYPES[o.type])
+            self._io.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
+            self.outputs.append(buf)
+        self._session = session
+        self._model = model
+
+    def run(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """``(pose, log_var | None, rel_quats | None)`` for the features in :attr:`x`."""
+        self._session.run_with_iobinding(self._io)
+        res, m = self.outputs, self._model
+        return res[0], (res[1] if m.has_variance else None), (res[-1] if m.has_quats else None)
+
+
+class NetworkStream:
+    """One sample at a time; gives the same numbers as :meth:`Model.predict` on the same samples.
+
+    ``variance``: False when the caller does not read the variance (every causal mode but
+    ``kalman_conf``): :meth:`step` then returns None for it and skips computing it.
+    """
+
+    def __init__(self, model: "Model", pelvis_relative: bool = False, variance: bool = True) -> None:
         self.model = model
         self.pelvis_relative = pelvis_relative
+        self.variance = variance
         cfg = model.config
         self._lags = [int(l) for l in cfg["window"]]
         if min(self._lags) < 0:
             raise ValueError(f"{model.path.name} looks ahead (window {cfg['window']}): it is offline-only and cannot stream")
+        self._size = max(self._lags) + 1
+        self._fast = cfg["input"] == "rotmat"
+        self._gravity = bool(cfg.get("gravity"))
+        self._limbs = features.LIMB_COLUMNS.tolist()
         self._history: np.ndarray | None = None  # [max_lag + 1, D1] ring of per-frame vectors
         self._pos = 0
         self._last = None
+        self._bound: _BoundRun | None = None
+        self._sources = self._plan = None
+        if cfg["output"] == "6d" and model.has_quats:  # the one-frame decode below applies
+            n_pred, self._hinges = len(cfg["predicted_segments"]), features.n_hinges(cfg)
+            self._plan = features._decode_plan(cfg, self._hinges)
+            self._sources = np.zeros((1 + n_pred + len(self._limbs) + self._hinges, 4))
+            self._sources[0, 0] = 1.0  # the identity row
+            self._rows = (1, 1 + n_pred, 1 + n_pred + len(self._limbs))
 
     def reset(self) -> None:
         self._history = None
@@ -51,17 +103,15 @@ class NetworkStream:
         When a limb (or the pelvis) sample is missing the last valid sample is reused
         for the window and ``ok`` is False: the caller's filter then only predicts.
         """
-        cfg = self.model.config
         q = np.asarray(sensor_quats, dtype=float)
-        v = np.isfinite(q).all(-1) if valid is None else np.asarray(valid, bool)
-        ok = bool(v[features.LIMB_COLUMNS].all() and (v[0] or self.pelvis_relative))
+        vl = (np.isfinite(q).all(-1) if valid is None else np.asarray(valid, bool)).tolist()
+        ok = all(vl[c] for c in self._limbs) and bool(vl[0] or self.pelvis_relative)
         if ok:
             self._last = q.copy()
         elif self._last is None:
             return rot.identity((body.N_SEGMENTS,)), None, False
         q = self._last
-        fast = cfg["input"] == "rotmat"
-        if fast:  # the same numbers as features.relative_limbs / frame_vectors / gravity_in_pelvis, in fewer calls
+        if self._fast:  # the same numbers as features.relative_limbs / frame_vectors / gravity_in_pelvis, in fewer calls
             limbs = q[features.LIMB_COLUMNS]
             rel = limbs if self.pelvis_relative else limbs @ (q[0][_L_IDX] * _L_SIGN).T
             both = np.concatenate((rel, q[:1]))                      # the pelvis last, for gravity
@@ -70,23 +120,47 @@ class NetworkStream:
             rel = rel[None]
         else:
             rel = features.relative_limbs(q[None], self.pelvis_relative)
-            vec = features.frame_vectors(rel, cfg)[0]
-        size = max(self._lags) + 1
-        if self._history is None:
-            self._history = np.tile(vec, (size, 1))
-            self._pos = 0
+            vec = features.frame_vectors(rel, self.model.config)[0]
+        if self._bound is None:
+            self._bound = _BoundRun(self.model)
+        x = self._bound.x[0]
+        n = vec.shape[0]
+        if self._size == 1:  # window [0]: no history to keep
+            x[:n] = vec
         else:
-            self._pos = (self._pos + 1) % size
-            self._history[self._pos] = vec
-        parts = [self._history[(self._pos - lag) % size] for lag in self._lags]
-        if cfg.get("gravity"):
+            if self._history is None:
+                self._history = np.tile(vec, (self._size, 1))
+                self._pos = 0
+            else:
+                self._pos = (self._pos + 1) % self._size
+                self._history[self._pos] = vec
+            for j, lag in enumerate(self._lags):
+                x[j * n:(j + 1) * n] = self._history[(self._pos - lag) % self._size]
+        if self._gravity:
             if self.pelvis_relative:
-                g = np.array([0.0, 0.0, 1.0])
+                x[-3:] = (0.0, 0.0, 1.0)
             else:  # R(p)ᵀ·z, the third row of R(p)
-                g = mats[4, 6:] if fast else features.gravity_in_pelvis(q[0])
-            parts.append(g)
-        x = np.concatenate(parts)[None].astype(np.float32)
-        y, lv, qs = self.model._run_all(x)
-        out = self.model._decode(y, qs, rel)[0]
-        var = self.model._variance(lv, 1)
+                x[-3:] = mats[4, 6:] if self._fast else features.gravity_in_pelvis(q[0])
+        y, lv, qs = self._bound.run()
+        out = self._decode(y, qs, rel)
+        var = self.model._variance(lv, 1) if self.variance else None
         return out, (None if var is None else var[0]), ok
+
+    def _decode(self, y: np.ndarray, qs: np.ndarray | None, rel: np.ndarray) -> np.ndarray:
+        """``Model._decode`` of one frame → ``[23, 4]``, the same numbers in fewer numpy calls.
+
+        :func:`features.decode_output`'s few-frames branch (one gather from ``[identity |
+        predicted | limbs | hinges]``) with the sources written into a preallocated buffer; the
+        cases it treats specially (a predicted row to redo from the 6D values, other outputs)
+        go through ``Model._decode``.
+        """
+        if self._plan is None or any(w < features.HALF_TURN_W for w in qs[0, :, 0].tolist()):
+            return self.model._decode(y, qs, rel)[0]
+        src, (p, l, h) = self._sources, self._rows
+        src[p:l] = qs[0]
+        src[l:h] = rel[0]
+        if self._hinges:  # q_lower ⊗ Rx(−θ), as in decode_output
+            half = -0.5 * y[0, y.shape[1] - self._hinges:, None].astype(float)
+            lower = rel[0, features._HINGE_COLS[:self._hinges]]
+            src[h:] = lower * np.cos(half) + lower[..., features._HINGE_PERM] * (features._HINGE_SIGN * np.sin(half))
+        return src.take(self._plan, 0)

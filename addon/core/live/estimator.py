@@ -18,6 +18,8 @@ from .. import rotations as rot
 
 #: Causal modes a live stream may use (RTS needs the future: recorded takes only).
 LIVE_MODES = ("kalman", "kalman_conf", "ema", "one_euro", "none")
+#: The live modes that read the network's variance (the others skip computing it).
+VARIANCE_MODES = ("kalman_conf",)
 
 
 def _left_multiply(p: np.ndarray, rel: np.ndarray) -> np.ndarray:
@@ -107,6 +109,7 @@ class NetworkEstimator:
         self.mode = mode
         self.strength = pipeline.default_strength(model, mode) if strength is None else float(strength)
         self._net = model.stream()
+        self._net.variance = mode in VARIANCE_MODES
         self._smooth = smoothing.make_stream(mode, self.strength, self.fps, model.filter_params)
         self._pelvis = rot.identity()
 
