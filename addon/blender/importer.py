@@ -59,8 +59,20 @@ class ImportResult:
     def summary(self) -> str:
         err = "no reference (no knee error)" if self.mean_knee_error_m is None else \
             f"mean knee error {self.mean_knee_error_m * 100:.1f} cm"
+        guessed = ""
+        meta = self.estimate.take.meta or {}
+        if meta.get("convention") == "auto":  # say so: the user should check the limbs landed right
+            guessed = "; skeleton mapped from its joint names (check the limbs; the panel shows the mapping)"
         return (f"Imported {self.obj.name}: {self.frames} frames, {self.duration_s:.1f} s at "
-                f"{self.fps:g} fps, {self.estimate.mode} smoothing, {err}")
+                f"{self.fps:g} fps, {self.estimate.mode} smoothing, {err}{guessed}")
+
+
+def skeleton_mapping_text(meta: dict | None) -> str:
+    """What the reader did with the source skeleton: its convention, or the guessed joint-by-joint mapping."""
+    meta = meta or {}
+    if meta.get("convention") == "auto":
+        return "guessed from joint names: " + meta.get("auto_mapping", "")
+    return meta.get("convention_label", meta.get("format", ""))
 
 
 def load_model(path: str | Path | None = None):
@@ -243,6 +255,7 @@ def build(context, est, options: ImportOptions, source: str = "", progress=None)
             s.reference_path = options.reference_path
             s.use_take_reference = options.use_take_reference
             s.model_path = options.model_path
+            s.skeleton_mapping = skeleton_mapping_text(est.take.meta)
             s.height_m = options.height_m or 0.0
             s.frame_start = int(options.frame_start)
             s.scene_fps = fps

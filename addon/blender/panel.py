@@ -37,6 +37,9 @@ class SPARSEPOSE_PT_main(bpy.types.Panel):
             row.label(text=f"max {obj['knee_error_max'] * 100:.1f} cm")
         else:
             box.label(text="No reference: no knee error")
+        if s.skeleton_mapping.startswith("guessed"):  # a guessed rig mapping: let the user see and check it
+            box.label(text="Skeleton mapped from joint names", icon="QUESTION")
+            box.prop(s, "skeleton_mapping", text="")
         col = layout.column(align=True)
         col.prop(context.window_manager, "sparsepose_overlay", toggle=True, icon="OVERLAY")
         prefs = preferences.get(context)

@@ -61,6 +61,8 @@ class SparsePoseObjectSettings(bpy.types.PropertyGroup):
     reference_path: StringProperty(name="Reference file", subtype="FILE_PATH")
     use_take_reference: BoolProperty(name="Take's own reference", default=True)
     model_path: StringProperty(name="Model", subtype="FILE_PATH")
+    skeleton_mapping: StringProperty(name="Skeleton mapping",
+                                     description="How the source skeleton's joints were mapped to the 23 segments")
     height_m: FloatProperty(name="Body height", default=0.0, unit="LENGTH",
                             description="Body height used (0: the take's own segment lengths)")
     frame_start: IntProperty(name="Start frame", default=1)

@@ -283,3 +283,17 @@ def test_invoke_with_a_dropped_file(scene, shared_data):
     """The FileHandler path: invoke with ``filepath`` set (headless, the options popup runs straight through)."""
     res = bpy.ops.sparsepose.import_take("INVOKE_DEFAULT", filepath=str(shared_data / BVH))
     assert res == {"FINISHED"} and bpy.context.active_object.sparsepose.role == "ESTIMATE"
+
+
+def test_import_guessed_skeleton_mapping(scene, tmp_path, capfd):
+    """A rig no convention covers (Mixamo names) imports; the panel's property and the report say it was guessed."""
+    from ..core.test_retarget import random_motion, skeleton, write
+
+    J = skeleton("mb")
+    for jt in J:
+        jt.name = "mixamorig:" + {"LowerBack": "Spine", "Spine": "Spine1", "Spine1": "Spine2"}.get(jt.name, jt.name)
+    obj = imported(write(tmp_path, "mixamo_walk.bvh", J, random_motion(skeleton("mb"), n=30)))
+    assert obj.sparsepose.skeleton_mapping.startswith("guessed from joint names")
+    assert "LeftForeArm=mixamorig:LeftForeArm" in obj.sparsepose.skeleton_mapping
+    assert "mapped from its joint names" in capfd.readouterr().out
+    assert len(compat.channels(obj).fcurves) >= 23 * 4

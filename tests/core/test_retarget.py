@@ -210,7 +210,8 @@ def test_legs_flipped_rest_frames(tmp_path):
 
 def test_user_mapping_and_unknown_skeleton(tmp_path):
     J = skeleton("mb")
-    rename = {"LeftUpLeg": "thigh_l", "RightUpLeg": "thigh_r", "LeftLeg": "shin_l", "RightLeg": "shin_r"}
+    # opaque names: neither a known convention nor the name-based guess can place these joints
+    rename = {"LeftUpLeg": "part07_l", "RightUpLeg": "part07_r", "LeftLeg": "part08_l", "RightLeg": "part08_r"}
     for jt in J:
         jt.name = rename.get(jt.name, jt.name)
     data = random_motion(skeleton("mb"))
@@ -220,8 +221,8 @@ def test_user_mapping_and_unknown_skeleton(tmp_path):
     msg = str(e.value)
     assert "unknown skeleton" in msg and "LeftUpperLeg" in msg and "RightLowerLeg" in msg and "custom.bvh" in msg
     table = dict(B.maps.CONVENTIONS["cgspeed_motionbuilder"]["map"])
-    table.update({"LeftUpperLeg": "thigh_l", "RightUpperLeg": "thigh_r", "LeftLowerLeg": "shin_l",
-                  "RightLowerLeg": "shin_r"})
+    table.update({"LeftUpperLeg": "part07_l", "RightUpperLeg": "part07_r", "LeftLowerLeg": "part08_l",
+                  "RightLowerLeg": "part08_r"})
     ref = B.read_bvh(write(tmp_path, "ref.bvh", skeleton("mb"), data))
     import json
 

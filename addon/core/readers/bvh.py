@@ -26,8 +26,14 @@ import numpy as np
 from .. import rotations as rot
 from ..retarget import SourceMotion, retarget
 from ..take import Take, TakeError
+from . import auto_map
 from . import skeleton_maps as maps
 from .units import resolve_units
+
+
+#: How a guessed mapping is read: units from the leg length; frame 0 dropped only when it is a jump
+#: (a T-pose written over the first frame, as several exporters do).
+AUTO_CONVENTION = {"label": "guessed from the joint names and hierarchy", "units_m": None, "drop_first_frame": "auto"}
 
 
 @dataclass
@@ -283,9 +289,9 @@ def read_bvh(path: str | Path, *, mapping=None, units=None) -> Take:
     """
     path = Path(path)
     bvh = parse_bvh(path)
-    conv_key, table = resolve_mapping([j.name for j in bvh.joints], mapping, path)
+    conv_key, table = resolve_mapping([j.name for j in bvh.joints], mapping, path, [j.parent for j in bvh.joints])
     motion = bvh_motion(bvh, maps.joints_of({k: v for k, v in table.items() if not k.startswith("__")}))
-    conv = maps.CONVENTIONS.get(conv_key, {})
+    conv = maps.CONVENTIONS.get(conv_key, AUTO_CONVENTION if conv_key == "auto" else {})
     drop = conv.get("drop_first_frame", False)
     rj = [motion.index(r if isinstance(r, str) else r[0]) for k, r in table.items() if not k.startswith("__")]
     if drop == "auto":
@@ -300,13 +306,19 @@ def read_bvh(path: str | Path, *, mapping=None, units=None) -> Take:
         "units": units_src, "dropped_first_frame": bool(drop), "frame_time_s": bvh.frame_time,
         "joints": len(motion.names), "root_joint": motion.names[0],
     }
+    if conv_key == "auto":
+        meta["auto_mapping"] = auto_map.describe(table)
     take = retarget(motion, table, units_m=units_m, fps=1.0 / bvh.frame_time, name=path.stem, source=str(path),
                     meta=meta)
     return take.validate()
 
 
-def resolve_mapping(names: list[str], mapping, path) -> tuple[str, dict]:
-    """(convention key or "user", mapping table) for a joint set; unknown skeletons → :class:`TakeError`."""
+def resolve_mapping(names: list[str], mapping, path, parents: list[int] | None = None) -> tuple[str, dict]:
+    """(convention key, "user" or "auto"; mapping table) for a joint set; unknown skeletons → :class:`TakeError`.
+
+    A known convention wins; else, with ``parents``, a mapping guessed from the joint names and the
+    hierarchy (:mod:`.auto_map`); else the error lists the segments that could not be mapped.
+    """
     if mapping is not None:
         table = maps.load_mapping_file(mapping) if isinstance(mapping, (str, Path)) else maps.parse_mapping(mapping)
         missing = maps.missing_required(table, names)
@@ -315,6 +327,10 @@ def resolve_mapping(names: list[str], mapping, path) -> tuple[str, dict]:
                             "(expected each to name a joint of this file)", path)
         return "user", table
     key = maps.detect_convention(names)
+    if key is None and parents is not None:
+        guess = auto_map.guess_mapping(names, parents)
+        if guess is not None:
+            return "auto", guess
     if key is None:
         best = min(maps.CONVENTIONS, key=lambda k: len(maps.missing_required(maps.CONVENTIONS[k]["map"], names)))
         missing = maps.missing_required(maps.CONVENTIONS[best]["map"], names)
@@ -323,7 +339,8 @@ def resolve_mapping(names: list[str], mapping, path) -> tuple[str, dict]:
                        if not set((r,) if isinstance(r, str) else r) <= set(names)]
         raise TakeError(
             "unknown skeleton: could not map the MVN segments " + ", ".join(missing or ["(signature joints absent)"])
-            + f" (closest known convention: {maps.CONVENTIONS[best]['label']}); give a mapping file"
+            + f" (closest known convention: {maps.CONVENTIONS[best]['label']}; no left/right leg and arm chains"
+            " could be recognised from the joint names either); give a mapping file"
             " (JSON or TOML: MVN segment = source joint name)", path)
     return key, dict(maps.CONVENTIONS[key]["map"])
 

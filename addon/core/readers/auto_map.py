@@ -1,0 +1,227 @@
+"""A mapping to the 23 MVN segments for skeletons no known convention covers, from joint names and the hierarchy.
+
+Mixamo, Unreal mannequins, Perception Neuron, LAFAN1/Ubisoft, Rokoko, OptiTrack Motive, 3ds Max Biped,
+Rigify deform bones and many more name their joints with the same few words in different spellings:
+``mixamorig:LeftUpLeg``, ``thigh_l``, ``LThigh``, ``Bip01 L Thigh``, ``DEF-thigh.L``. A name is split into
+words (namespace, camelCase, ``_ . - space``, digits), a side word (left/right, l/r) is taken out, and
+the rest is looked up in :data:`ROLE_WORDS`. Names alone do not decide: the hierarchy does.
+
+* Each leg is the chain upper leg → lower leg → foot (→ toe) of one side, every joint a descendant
+  of the previous; each arm is forearm ← upper arm (← clavicle), hand below the forearm. "Shoulder"
+  is the clavicle when an upper-arm joint hangs below it and the upper arm otherwise (MotionBuilder
+  vs 3ds Max spelling).
+* The pelvis is the lowest common ancestor of the two upper legs; the chest is where the arms and the
+  head meet (moved below any neck joint); the spine joints are the path between them, spread over
+  L5, L3, T12 and T8 as the known conventions do (three joints → L5, T12, T8; the chest is T8).
+* The neck segment turns with the neck joint nearest the head and starts at the lowest one.
+
+Joints the words do not cover (twist, roll, fingers, props, end effectors) are ignored; they move with
+their parent. A guess is returned only when every required segment is found on both sides and the
+chains are consistent: anything else is left to the reader's "unknown skeleton" error, which names the
+segments it could not map. The guess is reported in the take's metadata, never applied silently.
+"""
+from __future__ import annotations
+
+import re
+from typing import Sequence
+
+from . import skeleton_maps as maps
+
+#: Words (lower case, joined, side and digits removed) → the role of the joint.
+ROLE_WORDS: dict[str, str] = {
+    **dict.fromkeys(("upleg", "upperleg", "uleg", "thigh", "femur", "legupper", "thighbone"), "UpperLeg"),
+    **dict.fromkeys(("leg", "lowerleg", "loleg", "knee", "shin", "calf", "tibia", "crus", "leglower"),
+                    "LowerLeg"),
+    **dict.fromkeys(("foot", "ankle"), "Foot"),
+    **dict.fromkeys(("toe", "toes", "toebase", "ball", "toesbase"), "Toe"),
+    **dict.fromkeys(("clavicle", "collar", "collarbone", "clav"), "Shoulder"),
+    "shoulder": "ShoulderOrUpperArm",
+    **dict.fromkeys(("arm", "upperarm", "uparm", "uarm", "humerus", "shldr", "armupper"), "UpperArm"),
+    **dict.fromkeys(("forearm", "lowerarm", "loarm", "farm", "elbow", "radius", "armlower"), "ForeArm"),
+    **dict.fromkeys(("hand", "wrist"), "Hand"),
+    **dict.fromkeys(("neck", "lowerneck", "upperneck"), "Neck"),
+    "head": "Head",
+    **dict.fromkeys(("hips", "pelvis"), "Pelvis"),
+}
+#: Sided words whose meaning depends on the side being present ("LeftHip" is a thigh; "Hip" the pelvis).
+SIDED_ONLY: dict[str, str] = {"hip": "UpperLeg"}
+UNSIDED_ONLY: dict[str, str] = {"hip": "Pelvis"}
+#: Words that carry no meaning of their own (rig and exporter prefixes).
+NOISE_WORDS = frozenset(("mixamorig", "bip", "biped", "def", "org", "mch", "cc", "base", "jnt", "bn", "b", "j", "sk",
+                         "bone", "rig", "character"))
+_SIDES = {"left": "Left", "l": "Left", "right": "Right", "r": "Right"}
+
+
+def words(name: str) -> list[str]:
+    """Lower-case words of a joint name without namespace and digits: ``"mixamorig:LeftUpLeg"`` → left, up, leg."""
+    base = re.split(r"[:|]", name)[-1]
+    base = re.sub(r"([a-z])([A-Z])", r"\1 \2", base)
+    base = re.sub(r"([A-Z]+)([A-Z][a-z])", r"\1 \2", base)
+    return [w.lower() for w in re.split(r"[^A-Za-z]+", base) if w]
+
+
+def classify(name: str) -> tuple[str | None, str | None]:
+    """``(side "Left"/"Right"/None, role)`` of one joint name; role None when the words name nothing known."""
+    ws = [w for w in words(name) if w not in NOISE_WORDS]
+    side = None
+    rest = []
+    for w in ws:
+        if w in _SIDES and side is None:
+            side = _SIDES[w]
+        else:
+            rest.append(w)
+    key = "".join(rest)
+    if side is None:
+        for prefix, s in (("left", "Left"), ("right", "Right"), ("l", "Left"), ("r", "Right")):
+            tail = key[len(prefix):]
+            if key.startswith(prefix) and key not in ROLE_WORDS and key not in UNSIDED_ONLY and (
+                    tail in ROLE_WORDS or tail in SIDED_ONLY):
+                side, key = s, tail
+                break
+    if side is not None and key in SIDED_ONLY:
+        return side, SIDED_ONLY[key]
+    if side is None and key in UNSIDED_ONLY:
+        return None, UNSIDED_ONLY[key]
+    return side, ROLE_WORDS.get(key)
+
+
+class _Tree:
+    def __init__(self, parents: Sequence[int]) -> None:
+        self.parents = list(parents)
+
+    def ancestors(self, j: int) -> list[int]:
+        """``j``'s ancestors, nearest first."""
+        out = []
+        p = self.parents[j]
+        while p >= 0:
+            out.append(p)
+            p = self.parents[p]
+        return out
+
+    def is_below(self, j: int, a: int) -> bool:
+        return a in self.ancestors(j)
+
+    def depth(self, j: int) -> int:
+        return len(self.ancestors(j))
+
+    def lca(self, joints: Sequence[int]) -> int | None:
+        common = None
+        for j in joints:
+            line = [j] + self.ancestors(j)
+            common = line if common is None else [a for a in common if a in set(line)]
+        return common[0] if common else None
+
+    def path(self, top: int, bottom: int) -> list[int]:
+        """Joints strictly between ``top`` and ``bottom`` (top first); ``bottom`` must be below ``top``."""
+        line = self.ancestors(bottom)
+        return list(reversed(line[:line.index(top)]))
+
+
+def _first_below(tree: _Tree, top: int, cands: list[int]) -> int | None:
+    below = [c for c in cands if tree.is_below(c, top)]
+    return min(below, key=tree.depth) if below else None
+
+
+def _nearest_above(tree: _Tree, j: int, cands: set[int]) -> int | None:
+    return next((a for a in tree.ancestors(j) if a in cands), None)
+
+
+def _leg(tree: _Tree, roles: dict, side: str) -> dict[str, int] | None:
+    """The first lower leg (nearest the root) with an upper-leg joint above it; the thigh is the nearest
+    such joint (so a hip helper above the thigh, e.g. CMU's ``LHipJoint``, is passed over)."""
+    uppers = set(roles.get((side, "UpperLeg"), []))
+    for lo in sorted(roles.get((side, "LowerLeg"), []), key=tree.depth):
+        up = _nearest_above(tree, lo, uppers)
+        if up is None:
+            continue
+        chain = {"UpperLeg": up, "LowerLeg": lo}
+        ft = _first_below(tree, lo, roles.get((side, "Foot"), []))
+        if ft is not None:
+            chain["Foot"] = ft
+            toe = _first_below(tree, ft, roles.get((side, "Toe"), []))
+            if toe is not None:
+                chain["Toe"] = toe
+        return chain
+    return None
+
+
+def _arm(tree: _Tree, roles: dict, side: str) -> dict[str, int] | None:
+    shoulders = set(roles.get((side, "ShoulderOrUpperArm"), []))
+    uppers = set(roles.get((side, "UpperArm"), [])) | shoulders
+    for fa in sorted(roles.get((side, "ForeArm"), []), key=tree.depth):
+        up = _nearest_above(tree, fa, uppers)
+        if up is None:
+            continue
+        chain = {"UpperArm": up, "ForeArm": fa}
+        clav = _nearest_above(tree, up, set(roles.get((side, "Shoulder"), [])) | shoulders)
+        if clav is not None:
+            chain["Shoulder"] = clav
+        hand = _first_below(tree, fa, roles.get((side, "Hand"), []))
+        if hand is not None:
+            chain["Hand"] = hand
+        return chain
+    return None
+
+
+def _spread_spine(joints: list[int]) -> dict[str, int]:
+    """Spine joints (pelvis side first, the chest last) → L5/L3/T12/T8, as the known conventions map them."""
+    n = len(joints)
+    if n == 0:
+        return {}
+    if n == 1:
+        return {"T8": joints[0]}
+    if n == 2:
+        return {"L5": joints[0], "T8": joints[1]}
+    if n == 3:
+        return {"L5": joints[0], "T12": joints[1], "T8": joints[2]}
+    picks = [joints[0], joints[round((n - 1) / 3)], joints[round(2 * (n - 1) / 3)], joints[-1]]
+    return dict(zip(("L5", "L3", "T12", "T8"), picks))
+
+
+def guess_mapping(names: Sequence[str], parents: Sequence[int]) -> dict[str, maps.JointRef] | None:
+    """``{MVN segment: joint}`` for the skeleton ``names``/``parents`` (topological order), or None.
+
+    None unless both legs (upper and lower leg), both arms (upper arm and forearm) and the pelvis are
+    found with consistent chains; see the module docstring for the rules.
+    """
+    tree = _Tree(parents)
+    roles: dict[tuple, list[int]] = {}
+    for j, name in enumerate(names):
+        side, role = classify(name)
+        if role is not None:
+            roles.setdefault((side if role not in ("Neck", "Head", "Pelvis") else None, role), []).append(j)
+    legs = {s: _leg(tree, roles, s) for s in ("Left", "Right")}
+    arms = {s: _arm(tree, roles, s) for s in ("Left", "Right")}
+    if not all(legs.values()) or not all(arms.values()):
+        return None
+    pelvis = tree.lca([legs["Left"]["UpperLeg"], legs["Right"]["UpperLeg"]])
+    if pelvis is None or len({legs[s]["UpperLeg"] for s in legs} | {arms[s]["ForeArm"] for s in arms}) < 4:
+        return None
+    out: dict[str, int | tuple[int, int]] = {"Pelvis": pelvis}
+    for s in ("Left", "Right"):
+        out.update({s + k: v for k, v in legs[s].items()})
+        out.update({s + k: v for k, v in arms[s].items()})
+    arm_tops = [arms[s].get("Shoulder", arms[s]["UpperArm"]) for s in ("Left", "Right")]
+    head = _first_below(tree, pelvis, roles.get((None, "Head"), []))
+    necks = set(roles.get((None, "Neck"), []))
+    chest = tree.lca(arm_tops + ([head] if head is not None else []))
+    if chest is None or not (chest == pelvis or tree.is_below(chest, pelvis)):
+        return None
+    while chest in necks and chest != pelvis:  # arms hanging off a neck joint: the chest is below it
+        chest = tree.parents[chest]
+    if head is not None:
+        out["Head"] = head
+        neck_line = [j for j in tree.path(chest, head) if j in necks]
+        if neck_line:
+            out["Neck"] = neck_line[0] if len(neck_line) == 1 else (neck_line[-1], neck_line[0])
+    if chest != pelvis:
+        out.update(_spread_spine(tree.path(pelvis, chest) + [chest]))
+    used = [v for v in out.values() if isinstance(v, int)] + [j for v in out.values() if isinstance(v, tuple) for j in v]
+    if len(used) != len(set(used)):
+        return None
+    return {seg: (names[v] if isinstance(v, int) else (names[v[0]], names[v[1]])) for seg, v in out.items()}
+
+
+def describe(mapping: dict[str, maps.JointRef]) -> str:
+    """One line: which joint drives each segment (for the take's metadata and reports)."""
+    return ", ".join(f"{seg}={ref if isinstance(ref, str) else ref[0]}" for seg, ref in mapping.items())

@@ -1,0 +1,116 @@
+"""Skeletons no known convention covers: the mapping guessed from joint names and the hierarchy."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from addon.core.readers import auto_map, bvh as B, read_take
+from addon.core.take import TakeError
+
+from .test_retarget import random_motion, skeleton, write
+
+
+@pytest.mark.parametrize("name, side, role", [
+    ("mixamorig:LeftUpLeg", "Left", "UpperLeg"), ("thigh_l", "Left", "UpperLeg"), ("LThigh", "Left", "UpperLeg"),
+    ("Bip01 R Thigh", "Right", "UpperLeg"), ("DEF-thigh.L", "Left", "UpperLeg"), ("LeftHip", "Left", "UpperLeg"),
+    ("LHipJoint", "Left", None), ("Hip", None, "Pelvis"), ("LUArm", "Left", "UpperArm"), ("LFArm", "Left", "ForeArm"),
+    ("LShoulder", "Left", "ShoulderOrUpperArm"), ("lShldr", "Left", "UpperArm"), ("upperarm_r", "Right", "UpperArm"),
+    ("lowerarm_twist_01_l", "Left", None), ("RightHandThumb1", "Right", None), ("neck_01", None, "Neck"),
+    ("LeftToe_End", "Left", None), ("ball_l", "Left", "Toe"), ("calf_r", "Right", "LowerLeg"),
+    ("lradius", "Left", "ForeArm"), ("leftleg", "Left", "LowerLeg"), ("HeadTop_End", None, None),
+    ("RightCollar", "Right", "Shoulder"), ("R_Elbow", "Right", "ForeArm"), ("Bip01 L Toe0", "Left", "Toe"),
+])
+def test_classify_names(name, side, role):
+    assert auto_map.classify(name) == (side, role)
+
+
+# The CMU-like test rig (MotionBuilder names) renamed joint by joint into other rigs' spellings:
+# same hierarchy and motion, so the guessed mapping must read exactly what the known convention reads.
+_SPINE_MB = ("LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head")
+STYLES = {
+    "mixamo": lambda n: "mixamorig:" + {"LowerBack": "Spine", "Spine": "Spine1", "Spine1": "Spine2"}.get(n, n),
+    "unreal": lambda n: _sided(n, {"UpLeg": "thigh", "Leg": "calf", "Foot": "foot", "ToeBase": "ball",
+                                   "Shoulder": "clavicle", "Arm": "upperarm", "ForeArm": "lowerarm", "Hand": "hand"},
+                               "{w}_{s}", dict(zip(_SPINE_MB, ("spine_01", "spine_02", "spine_03", "neck_01",
+                                                               "neck_02", "head")), Hips="pelvis")),
+    "optitrack": lambda n: _sided(n, {"UpLeg": "Thigh", "Leg": "Shin", "Foot": "Foot", "ToeBase": "Toe",
+                                      "Shoulder": "Shoulder", "Arm": "UArm", "ForeArm": "FArm", "Hand": "Hand"},
+                                  "{S}{w}", dict(zip(_SPINE_MB, ("Ab", "Chest", "UpperChest", "Neck", "Neck2",
+                                                                 "Head")), Hips="Hip")),
+    "biped": lambda n: _sided(n, {"UpLeg": "Thigh", "Leg": "Calf", "Foot": "Foot", "ToeBase": "Toe0",
+                                  "Shoulder": "Clavicle", "Arm": "UpperArm", "ForeArm": "Forearm", "Hand": "Hand"},
+                              "Bip01 {S} {w}", {k: "Bip01 " + v for k, v in dict(
+                                  zip(_SPINE_MB, ("Spine", "Spine1", "Spine2", "Neck", "Neck1", "Head")),
+                                  Hips="Pelvis").items()}),
+}
+
+
+def _sided(name: str, words: dict, fmt: str, centre: dict) -> str:
+    for side in ("Left", "Right"):
+        if name.startswith(side) and name[len(side):] in words:
+            return fmt.format(w=words[name[len(side):]], s=side[0].lower(), S=side[0])
+    if name in ("LHipJoint", "RHipJoint"):
+        return name + "Helper"
+    return centre.get(name, name)
+
+
+@pytest.mark.parametrize("style", sorted(STYLES))
+def test_renamed_rig_reads_like_the_known_convention(tmp_path, style):
+    data = random_motion(skeleton("mb"), spine=True)
+    # the known convention drops a synthetic frame 0; the guess keeps frame 0 unless it is a jump
+    ref = B.read_bvh(write(tmp_path, "ref.bvh", skeleton("mb"), np.vstack((data[:1], data))))
+    J = skeleton("mb")
+    for jt in J:
+        jt.name = STYLES[style](jt.name)
+    assert B.maps.detect_convention([j.name for j in J]) is None  # not a known convention: the guess reads it
+    t = B.read_bvh(write(tmp_path, f"{style}.bvh", J, data), units="cmu")
+    assert t.meta["convention"] == "auto" and "LeftUpperLeg=" in t.meta["auto_mapping"]
+    assert t.n_frames == ref.n_frames == len(data)
+    np.testing.assert_allclose(t.segment_quats, ref.segment_quats, atol=1e-9)
+    np.testing.assert_allclose(t.offsets_m, ref.offsets_m, atol=1e-9)
+
+
+def test_guess_on_a_real_take_renamed_to_unreal(shared_data, tmp_path):
+    src = shared_data / "cmu_bvh/3dsmax_friendly/131_02.bvh"
+    f = B.parse_bvh(src)
+    rename = {"Hips": "pelvis", "lowerback": "spine_01", "Chest": "spine_02", "Chest2": "spine_03",
+              "lowerneck": "neck_01", "Neck": "neck_02", "Head": "head"}
+    for side, s in (("Left", "l"), ("Right", "r")):
+        rename.update({f"{side}Hip": f"thigh_{s}", f"{side}Knee": f"calf_{s}", f"{side}Ankle": f"foot_{s}",
+                       f"{side}Toe": f"ball_{s}", f"{side}Collar": f"clavicle_{s}", f"{side}Shoulder": f"upperarm_{s}",
+                       f"{side}Elbow": f"lowerarm_{s}", f"{side}Wrist": f"hand_{s}", f"{s}hand": f"palm_{s}",
+                       f"{side[0]}HipJoint": f"pelvis_helper_{s}"})
+    for jt in f.joints:
+        jt.name = rename.get(jt.name, jt.name)
+    p = tmp_path / "ue.bvh"
+    B.write_bvh(p, f.joints, f.data, f.frame_time)
+    ref, t = read_take(src), read_take(p)
+    assert t.meta["convention"] == "auto" and t.meta["units"].startswith("cmu")
+    n = min(t.n_frames, ref.n_frames)
+    np.testing.assert_allclose(t.segment_quats[-n:], ref.segment_quats[-n:], atol=1e-6)
+    np.testing.assert_allclose(t.offsets_m, ref.offsets_m, atol=1e-6)
+
+
+def test_unrecognisable_rig_still_names_the_missing_segments(tmp_path):
+    J = skeleton("mb")
+    for jt in J:
+        if jt.name.endswith("ForeArm"):
+            jt.name = "bone_" + jt.name[0].lower()
+    with pytest.raises(TakeError) as e:
+        B.read_bvh(write(tmp_path, "noarms.bvh", J, random_motion(skeleton("mb"))))
+    msg = str(e.value)
+    assert "unknown skeleton" in msg and "LeftForeArm" in msg and "RightForeArm" in msg and "noarms.bvh" in msg
+
+
+def test_guess_needs_consistent_chains():
+    # A "knee" above its "thigh" is no leg: no guess rather than a wrong one.
+    names = ["Hips", "LeftKnee", "LeftThigh", "RightKnee", "RightThigh", "Spine", "Head",
+             "LeftArm", "LeftForeArm", "RightArm", "RightForeArm"]
+    parents = [-1, 0, 1, 0, 3, 0, 5, 5, 7, 5, 9]
+    assert auto_map.guess_mapping(names, parents) is None
+    names_ok = ["Hips", "LeftThigh", "RightThigh", "LeftKnee", "RightKnee", "Spine", "Head",
+                "LeftArm", "LeftForeArm", "RightArm", "RightForeArm"]
+    parents_ok = [-1, 0, 0, 1, 2, 0, 5, 5, 7, 5, 9]
+    g = auto_map.guess_mapping(names_ok, parents_ok)
+    assert g["LeftUpperLeg"] == "LeftThigh" and g["RightLowerLeg"] == "RightKnee" and g["T8"] == "Spine"
+    assert g["Pelvis"] == "Hips" and g["Head"] == "Head" and "Neck" not in g
