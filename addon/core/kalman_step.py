@@ -61,11 +61,6 @@ def _exp(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Elementwise ``math.atan2``: numpy's SIMD ``arctan2`` can differ from libm in the last bit."""
-    return np.array([math.atan2(a, b) for a, b in zip(y.tolist(), x.tolist())])
-
-
 class KalmanStep:
     """The same filter one sample at a time (live mode); state kept inside.
 
@@ -92,6 +87,7 @@ class KalmanStep:
         self._qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (self.K, 3)).T, dtype=float)
                          for a in process_noise(params, dt, q_scale))
         self._r = np.ascontiguousarray(_prepare_r(params, self.K, 1, None).T)
+        self._all = np.ones(self.K, bool)
         self.reset()
 
     def reset(self) -> None:
@@ -99,6 +95,7 @@ class KalmanStep:
         self._q = np.zeros((4, self.K))
         self._q[0] = 1.0
         self._v = np.zeros((3, self.K))
+        self._exp_v = _exp(self._v)  # Exp(v) for the next prediction
         self._P = tuple(np.array(p) for p in initial_covariance((3, self.K), self.dt))
         self._gains: tuple[np.ndarray, np.ndarray] | None = None  # (k0, k1) [3, K] once steady
         self.n = 0
@@ -117,29 +114,37 @@ class KalmanStep:
         """Filter one sample ``z [K, 4]``; ``ok`` False (or False per segment, ``[K]``) = predict only."""
         zz = np.asarray(z, dtype=float)
         n2 = np.einsum("ki,ki->k", zz, zz)
-        good = np.isfinite(n2) & (n2 > 1e-12)
-        if ok is not True:
-            good &= np.broadcast_to(np.asarray(ok, bool), (self.K,))
-        all_good = bool(good.all())
-        y = zz.T if all_good else np.where(good, zz.T, _IDENTITY)
+        if ok is True and all(1e-12 < a < math.inf for a in n2.tolist()):  # the usual frame: cheaper test
+            good, all_good, y = self._all, True, zz.T
+        else:
+            good = np.isfinite(n2) & (n2 > 1e-12)
+            if ok is not True:
+                good &= np.broadcast_to(np.asarray(ok, bool), (self.K,))
+            all_good = bool(good.all())
+            y = np.where(good, zz.T, _IDENTITY)
         # predict: q⁻ = q ⊗ Exp(v); innovation z = Log(q⁻⁻¹ ⊗ y), the short path
-        p = _product(self._q, _exp(self._v), _MUL)
+        p = _product(self._q, self._exp_v, _MUL)
         d = _product(p, y, _CONJ_MUL)
         sn = _norm3(d[1:])
-        kk = _atan2(sn, np.abs(d[0]))
+        kk = np.array(list(map(math.atan2, sn.tolist(), np.abs(d[0]).tolist())))  # math.atan2: numpy's SIMD arctan2 can differ in the last bit
         kk *= np.copysign(2.0, d[0])
         kk /= np.maximum(sn, _TINY)
         zv = d[1:] * kk
-        if r_var is not None:
-            r = np.ascontiguousarray(np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3)).T)
-        else:
-            r = self._r
         if self._gains is not None and all_good and r_var is None:
             k0, k1 = self._gains
         else:
+            r = self._r if r_var is None else np.ascontiguousarray(np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3)).T)
             k0, k1 = self._update_covariance(r, good, all_good and r_var is None)
-        self._v = self._v + k1 * zv
-        self._q = _product(p, _exp(k0 * zv), _MUL)
+        # update: θ = k0 z, v += k1 z; Exp(θ) for this step and Exp(v) for the next in one call
+        K = self.K
+        tv = np.empty((3, 2 * K))
+        np.multiply(k0, zv, out=tv[:, :K])
+        np.multiply(k1, zv, out=tv[:, K:])
+        tv[:, K:] += self._v
+        self._v = tv[:, K:]
+        e = _exp(tv)
+        self._q = _product(p, e[:, :K], _MUL)
+        self._exp_v = e[:, K:]
         self.n += 1
         return self._q.T.copy()
 
