@@ -92,6 +92,9 @@ class NetworkStream:
             self._sources = np.zeros((1 + n_pred + len(self._limbs) + self._hinges, 4))
             self._sources[0, 0] = 1.0  # the identity row
             self._rows = (1, 1 + n_pred, 1 + n_pred + len(self._limbs))
+            # each knee's lower-leg row and its _HINGE_PERM shuffle, as flat indices into rel [4, 4]
+            cols = features._HINGE_COLS[:self._hinges, None] * 4
+            self._hinge_idx = np.stack((cols + np.arange(4), cols + features._HINGE_PERM))
 
     def reset(self) -> None:
         self._history = None
@@ -161,6 +164,6 @@ class NetworkStream:
         src[l:h] = rel[0]
         if self._hinges:  # q_lower ⊗ Rx(−θ), as in decode_output
             half = -0.5 * y[0, y.shape[1] - self._hinges:, None].astype(float)
-            lower = rel[0, features._HINGE_COLS[:self._hinges]]
-            src[h:] = lower * np.cos(half) + lower[..., features._HINGE_PERM] * (features._HINGE_SIGN * np.sin(half))
+            lower, perm = rel.take(self._hinge_idx)
+            np.add(lower * np.cos(half), perm * (features._HINGE_SIGN * np.sin(half)), out=src[h:])
         return src.take(self._plan, 0)
