@@ -4,6 +4,7 @@ Models with a 6D output also get ``rel_quats [N, S, 4]`` (float64): the predicte
 quaternions decoded from ``pose`` inside the graph (see :func:`add_quaternion_output`), so
 that inference decodes in the same onnxruntime call instead of many small numpy calls.
 
+Models with a variance head compute ``pose`` and ``log_var`` with one Gemm (:func:`merge_output_heads`).
 Upgrade a shipped model in place (no retraining; ``pose``/``log_var`` stay as they are)::
 
     python -m scripts.training.export_onnx --upgrade addon/models/default.onnx
@@ -129,13 +130,52 @@ def export(path: Path, net, mean: np.ndarray, std: np.ndarray, var_head: tuple[n
     model = helper.make_model(graph, producer_name="sparsepose-train", opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     model.doc_string = doc
+    merge_output_heads(model)
     if config is not None:
         add_quaternion_output(model, config)
     _save(model, path)
 
 
+def merge_output_heads(model_proto):
+    """Compute ``pose`` and ``log_var`` with one Gemm on the shared hidden layer, then slice.
+
+    onnxruntime runs every node whatever outputs are asked for, and one 256×148 product is
+    cheaper than a 256×98 and a 256×50 one (about 12 % of a batch call); the numbers are the
+    same dot products. Models without a variance head, or already merged, are returned unchanged.
+    """
+    from onnx import numpy_helper
+
+    graph = model_proto.graph
+    by_out = {n.output[0]: n for n in graph.node}
+    gp, gv = by_out.get("pose"), by_out.get("log_var")
+    if gp is None or gv is None or gp.op_type != "Gemm" or gv.op_type != "Gemm" or gp.input[0] != gv.input[0] \
+            or any(a.name in ("transA", "transB") and a.i for n in (gp, gv) for a in n.attribute):
+        return model_proto
+    from onnx import helper
+
+    inits = {i.name: i for i in graph.initializer}
+    w = [numpy_helper.to_array(inits[n.input[1]]) for n in (gp, gv)]
+    b = [numpy_helper.to_array(inits[n.input[2]]) for n in (gp, gv)]
+    n_pose, n_all = w[0].shape[1], w[0].shape[1] + w[1].shape[1]
+    for name in {gp.input[1], gp.input[2], gv.input[1], gv.input[2]}:
+        graph.initializer.remove(inits[name])
+    graph.initializer.extend([
+        numpy_helper.from_array(np.concatenate(w, axis=1), "W_heads"), numpy_helper.from_array(np.concatenate(b), "b_heads"),
+        numpy_helper.from_array(np.array([0], np.int64), "heads_0"), numpy_helper.from_array(np.array([n_pose], np.int64), "heads_1"),
+        numpy_helper.from_array(np.array([n_all], np.int64), "heads_2"), numpy_helper.from_array(np.array([1], np.int64), "heads_ax")])
+    at = list(graph.node).index(gp)
+    graph.node.remove(gp)
+    graph.node.remove(gv)
+    for k, node in enumerate((helper.make_node("Gemm", [gp.input[0], "W_heads", "b_heads"], ["heads"]),
+                              helper.make_node("Slice", ["heads", "heads_0", "heads_1", "heads_ax"], ["pose"]),
+                              helper.make_node("Slice", ["heads", "heads_1", "heads_2", "heads_ax"], ["log_var"]))):
+        graph.node.insert(at + k, node)
+    return model_proto
+
+
 def upgrade(path: Path) -> bool:
-    """Add ``rel_quats`` to an existing model file (config from the JSON beside it); True if it changed."""
+    """Bring an existing model file to the current graph layout (merged output heads, ``rel_quats``;
+    config from the JSON beside it) without retraining; True if it changed."""
     import json
 
     import onnx
@@ -143,9 +183,10 @@ def upgrade(path: Path) -> bool:
     path = Path(path)
     config = json.loads(path.with_suffix(".json").read_text())["config"]
     model = onnx.load(str(path))
-    before = len(model.graph.output)
+    before = model.SerializeToString()
+    merge_output_heads(model)
     add_quaternion_output(model, config)
-    if len(model.graph.output) == before:
+    if model.SerializeToString() == before:
         return False
     _save(model, path)
     return True
@@ -154,10 +195,10 @@ def upgrade(path: Path) -> bool:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--upgrade", nargs="+", type=Path, metavar="MODEL.onnx", required=True,
-                    help="add the in-graph quaternion output to these models (in place)")
+                    help="merge the output heads and add the in-graph quaternion output (in place)")
     args = ap.parse_args(argv)
     for p in args.upgrade:
-        print(f"{p}: {'upgraded' if upgrade(p) else 'unchanged (quaternion output, or already upgraded)'}")
+        print(f"{p}: {'upgraded' if upgrade(p) else 'unchanged (already in the current layout)'}")
 
 
 if __name__ == "__main__":

@@ -181,3 +181,24 @@ def test_quaternion_output_is_not_added_to_quaternion_models_or_twice():
     p = onnx.load(str(DEFAULT_MODEL.with_name("paper.onnx")))
     add_quaternion_output(p, CONFIGS["paper"]["config"])
     assert QUAT_OUTPUT not in [o.name for o in p.graph.output]
+
+
+def test_merged_output_heads_give_the_numpy_network(tmp_path):
+    """pose and log_var come from one Gemm on the shared hidden layer, and equal the trainer's numpy MLP."""
+    import onnx
+
+    from scripts.training.export_onnx import merge_output_heads
+
+    model = tiny_model(tmp_path, quats=False)
+    proto = onnx.load(str(model.path))
+    gemms = [n for n in proto.graph.node if n.op_type == "Gemm"]
+    assert len(gemms) == 2 and gemms[-1].output[0] == "heads"           # one hidden layer + the merged heads
+    before = proto.SerializeToString()
+    assert merge_output_heads(proto).SerializeToString() == before       # idempotent
+    x = np.random.default_rng(3).standard_normal((50, proto.graph.input[0].type.tensor_type.shape.dim[1].dim_value))
+    y, lv = model.run(x.astype(np.float32))
+    w = {i.name: onnx.numpy_helper.to_array(i) for i in proto.graph.initializer}
+    hidden = np.maximum(x.astype(np.float32) @ w["W0"] + w["b0"], 0)
+    both = hidden @ w["W_heads"] + w["b_heads"]
+    np.testing.assert_allclose(np.concatenate([y, lv], axis=1), both, rtol=1e-5, atol=1e-5)
+    assert y.shape[1] == features.output_size(CONFIGS["default"]["config"])
