@@ -33,31 +33,41 @@ _CONJ_MUL = _product_tables(("+ww+xx+yy+zz", "+wx-xw-yz+zy", "+wy+xz-yw-zx", "+w
 _IDENTITY = np.array([[1.0], [0.0], [0.0], [0.0]])
 
 
+# Ufuncs called directly, results written in place where possible: on these tiny arrays the
+# per-call overhead is the cost (``np.multiply(a, b, out)`` is ~40 % cheaper than ``a * b``).
+_mul, _add, _div = np.multiply, np.add, np.divide
+
+
 def _product(a: np.ndarray, b: np.ndarray, tables: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
     """A quaternion product of component-first ``a, b [4, K]`` (see :func:`_product_tables`)."""
     ia, ib, sign = tables
     m = a.take(ia, 0)
-    m *= b.take(ib, 0)
-    m *= sign
-    return m.sum(0)  # over the outer axis: sequential, term 0 + term 1 + term 2 + term 3
+    _mul(m, b.take(ib, 0), m)
+    _mul(m, sign, m)
+    out = _add(m[0], m[1])  # term 0 + term 1 + term 2 + term 3, left to right
+    _add(out, m[2], out)
+    return _add(out, m[3], out)
 
 
 def _norm3(v: np.ndarray) -> np.ndarray:
     """``sqrt(x² + y² + z²)`` of component-first ``v [3, K]``, summed left to right."""
-    return np.sqrt((v * v).sum(0))
+    s = _mul(v, v)
+    n2 = _add(s[0], s[1])
+    _add(n2, s[2], n2)
+    return np.sqrt(n2, n2)
 
 
 def _exp(v: np.ndarray) -> np.ndarray:
     """``Exp(v)`` of rotation vectors ``v [3, K]`` → ``[4, K]`` (``sin(a/2)/a`` taken as 1/2 at 0)."""
     a = _norm3(v)
-    h = 0.5 * a
+    h = _mul(a, 0.5)
     k = np.sin(h)
-    k /= np.maximum(a, _TINY)  # the same quotient wherever a > 0 (then a > 1e-162)
+    _div(k, np.maximum(a, _TINY), k)  # the same quotient wherever a > 0 (then a > 1e-162)
     if 0.0 in a.tolist():
         k[a == 0.0] = 0.5
     out = np.empty((4,) + a.shape)
-    np.cos(h, out=out[0])
-    np.multiply(v, k, out=out[1:])
+    np.cos(h, out[0])
+    _mul(v, k, out[1:])
     return out
 
 
@@ -127,9 +137,9 @@ class KalmanStep:
         d = _product(p, y, _CONJ_MUL)
         sn = _norm3(d[1:])
         kk = np.array(list(map(math.atan2, sn.tolist(), np.abs(d[0]).tolist())))  # math.atan2: numpy's SIMD arctan2 can differ in the last bit
-        kk *= np.copysign(2.0, d[0])
-        kk /= np.maximum(sn, _TINY)
-        zv = d[1:] * kk
+        _mul(kk, np.copysign(2.0, d[0]), kk)
+        _div(kk, np.maximum(sn, _TINY), kk)
+        zv = _mul(d[1:], kk)
         if self._gains is not None and all_good and r_var is None:
             k0, k1 = self._gains
         else:
@@ -138,9 +148,9 @@ class KalmanStep:
         # update: θ = k0 z, v += k1 z; Exp(θ) for this step and Exp(v) for the next in one call
         K = self.K
         tv = np.empty((3, 2 * K))
-        np.multiply(k0, zv, out=tv[:, :K])
-        np.multiply(k1, zv, out=tv[:, K:])
-        tv[:, K:] += self._v
+        _mul(k0, zv, tv[:, :K])
+        _mul(k1, zv, tv[:, K:])
+        _add(tv[:, K:], self._v, tv[:, K:])
         self._v = tv[:, K:]
         e = _exp(tv)
         self._q = _product(p, e[:, :K], _MUL)
