@@ -75,13 +75,16 @@ def gravity_in_pelvis(pelvis_quats: np.ndarray) -> np.ndarray:
     return rot.rotate(rot.conjugate(pelvis_quats), np.array([0.0, 0.0, 1.0]))
 
 
-def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, pelvis_relative: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, pelvis_relative: bool = False,
+                    with_limbs: bool = False) -> tuple[np.ndarray, ...]:
     """Network inputs ``[F, D]`` (float32) and which frames may be estimated ``[F]``.
 
     ``sensor_quats [F, 5, 4]``, ``valid [F, 5]``. A frame may be estimated when all
     four limb sensors are valid in it; invalid samples are forward-filled so that
     no NaN ever reaches the network, and the caller bridges invalid frames by the
     filter's prediction. Window frames before the start repeat the first frame.
+    ``with_limbs``: also return the forward-filled pelvis-relative limbs ``[F, 4, 4]``
+    the features were made from (the decoder needs them: no second computation).
     """
     f = sensor_quats.shape[0]
     limb_ok = valid[:, LIMB_COLUMNS].all(axis=1)
@@ -103,7 +106,7 @@ def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, p
             x[:, j * d1:(j + 1) * d1] = per_frame[idx]
     if grav:
         x[:, d1 * len(lags):] = [0.0, 0.0, 1.0] if pelvis_relative else gravity_in_pelvis(sq[:, 0])
-    return x, ok
+    return (x, ok, rel) if with_limbs else (x, ok)
 
 
 def n_hinges(config: dict) -> int:
@@ -195,10 +198,28 @@ def decode_output(y: np.ndarray, rel_limbs: np.ndarray, config: dict, quats: np.
         return np.take(np.concatenate(parts, axis=1), _decode_plan(config, k), axis=1, out=out)
     if out is None:
         out = np.empty((f, body.N_SEGMENTS, 4))
-    out[:] = _IDENTITY_ROW
-    out[:, config["predicted_segments"]] = pred
-    if config.get("override_sensor_segments"):
-        out[:, body.SENSOR_SEGMENTS[1:]] = rel_limbs
-    if k:
-        out[:, _HINGE_UPPERS[:k]] = hinge
+    sources = [pred, rel_limbs] + ([hinge] if k else [])
+    for dst, src, row, n in _copy_runs(config, k):  # each segment written once, as slices (fancy indexing is slow)
+        out[:, dst:dst + n] = _IDENTITY_ROW if src < 0 else sources[src][:, row:row + n]
     return out
+
+
+def _copy_runs(config: dict, k: int) -> list[tuple[int, int, int, int]]:
+    """The decode plan as runs ``(first segment, source, first source row, length)``; source −1 = identity,
+    0 = predicted, 1 = limbs, 2 = hinges (the order of :func:`_decode_plan`'s stacked sources)."""
+    key = ("runs",) + (tuple(config["predicted_segments"]), bool(config.get("override_sensor_segments")), k)
+    runs = _PLANS.get(key)
+    if runs is None:
+        plan = _decode_plan(config, k)
+        bounds = np.cumsum([1, len(config["predicted_segments"]), len(body.LIMB_SENSORS)])
+        src = np.searchsorted(bounds, plan, side="right") - 1          # −1 identity, 0 pred, 1 limbs, 2 hinges
+        row = plan - np.concatenate(([1], bounds))[src + 1]
+        runs = []
+        for seg in range(body.N_SEGMENTS):
+            s, r = int(src[seg]), int(row[seg])
+            if runs and runs[-1][1] == s and (s < 0 or runs[-1][2] + runs[-1][3] == r) and runs[-1][0] + runs[-1][3] == seg:
+                runs[-1] = (runs[-1][0], s, runs[-1][2], runs[-1][3] + 1)
+            else:
+                runs.append((seg, s, r, 1))
+        runs = _PLANS.setdefault(key, runs)
+    return runs

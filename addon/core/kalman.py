@@ -604,10 +604,10 @@ def _covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: i
 class KalmanResult:
     """Output of :func:`kalman_filter`, with what :func:`rts_smooth` needs.
 
-    Attributes (``F`` frames, ``K`` segments; the quaternion arrays are views of
-    component-first buffers, not C-contiguous):
+    Attributes (``F`` frames, ``K`` segments; ``quats`` is a view of the ``[N, K, 7]`` state
+    rows, not C-contiguous):
         quats: ``[F, K, 4]`` filtered orientations ``q̂_t`` (continuous signs).
-        omega: ``[F, K, 3]`` filtered angular velocity ``ω̂_t``, rad/s, body frame.
+        omega: ``[F, K, 3]`` filtered angular velocity ``ω̂_t``, rad/s, body frame (a property).
         quats_pred: ``[F, K, 4]`` predicted nominal ``q̂⁻_t = q̂_t−1 ⊗ Exp(ω̂_t−1 Δt)`` (before the
             update at t), or None when the filter ran with ``store_pred=False``.
         P_pred, P: predicted and filtered covariances ``(p00, p01, p11)``, each ``[T, K, 3]`` with
@@ -618,12 +618,12 @@ class KalmanResult:
         valid: ``[F, K]`` frames that had a measurement.
         dt, q_scale: the settings used.
         stats: how the blocked recursion ran (blocks, warmup, passes, reruns).
-        buffers: the contiguous component buffers ``([4, N, K], [4, N, K], [3, N, K])`` behind
-            quats, quats_pred and omega (N ≥ F), or None.
+        state_rows: ``[N, K, 7]`` the filtered state behind quats and omega (``w x y z``, then ω
+            in rad/frame; N ≥ F): one row per frame, so each step of the blocked recursion writes
+            one contiguous slab per block and the smoother reads one.
     """
 
     quats: np.ndarray
-    omega: np.ndarray
     quats_pred: np.ndarray | None
     P_pred: tuple
     P: tuple
@@ -632,7 +632,7 @@ class KalmanResult:
     dt: float
     q_scale: float
     stats: dict
-    buffers: tuple | None = None
+    state_rows: np.ndarray | None = None
     #: a free contiguous buffer (the filter's input components) that :func:`rts_smooth` may take
     #: for its output instead of fresh memory; taken once (set to None), only on the smoothing path.
     scratch: np.ndarray | None = None
@@ -640,6 +640,11 @@ class KalmanResult:
     @property
     def n_frames(self) -> int:
         return int(self.quats.shape[0])
+
+    @property
+    def omega(self) -> np.ndarray:
+        """``[F, K, 3]`` filtered angular velocity ω̂_t, rad/s (computed on access from the state rows)."""
+        return self.state_rows[:self.n_frames, :, 4:] / self.dt
 
     def cov_rows(self, frames: np.ndarray) -> np.ndarray:
         """Row of the covariance arrays that holds for each frame index."""
@@ -762,9 +767,8 @@ def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_block
     if row0 is not None:
         yc[:, :F, 0] = r0[:, 0].T
     k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]  # used once every row is ≥ T − 1
-    outq = np.empty((4, n_pad, K))
-    outp = np.empty((4, n_pad, K)) if store_pred else None
-    outv = np.empty((3, n_pad, K))
+    rows = np.empty((n_pad, K, 7))  # q̂ then v̂ (rad/frame) per frame: one scatter per step
+    outp = np.empty((n_pad, K, 4)) if store_pred else None
 
     def step(s: State, idx: np.ndarray, wr) -> State:
         y = yc[:, wr] if type(wr) is slice else np.take(yc, idx, axis=1)
@@ -774,14 +778,11 @@ def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_block
             gi = np.minimum(idx, T - 1)
             g0, g1 = np.take(k0c, gi, axis=1), np.take(k1c, gi, axis=1)
         qn_, vn, qp = _kf_step(s[:4], s[4:], y, g0, g1)
-        for c in range(4):
-            outq[c, wr] = qn_[c]
+        state = qn_ + vn
+        rows[wr] = np.stack(state, axis=-1)
         if store_pred:
-            for c in range(4):
-                outp[c, wr] = qp[c]
-        for c in range(3):
-            outv[c, wr] = vn[c]
-        return qn_ + vn
+            outp[wr] = np.stack(qp, axis=-1)
+        return state
 
     def guess(idx: np.ndarray) -> State:
         y = np.take(yc, idx, axis=1)
@@ -790,14 +791,14 @@ def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_block
 
     one, zero = np.ones((1, K)), np.zeros((1, K))
     info = run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, _state_dist)
-    apply_block_signs(plan, block_signs(plan, info["start"][:4], info["end"][:4]), *((outq, outp) if store_pred else (outq,)))
-    outv /= dt
+    signs = block_signs(plan, info["start"][:4], info["end"][:4])
+    apply_block_signs(plan, signs, *((rows[..., :4], outp) if store_pred else (rows[..., :4],)), rows_first=True)
     stats = {k: info[k] for k in ("blocks", "warmup", "passes", "reruns")}
     return KalmanResult(
-        quats=np.moveaxis(outq[:, :F], 0, -1), omega=np.moveaxis(outv[:, :F], 0, -1),
-        quats_pred=np.moveaxis(outp[:, :F], 0, -1) if store_pred else None,
+        quats=rows[:F, :, :4],
+        quats_pred=outp[:F] if store_pred else None,
         P_pred=P_pred, P=P, gains=(k0, k1), valid=ok, dt=float(dt), q_scale=float(q_scale), stats=stats,
-        buffers=(outq, outp, outv), scratch=yc if keep_scratch else None,
+        state_rows=rows, scratch=yc if keep_scratch else None,
     )
 
 
@@ -836,11 +837,9 @@ def rts_smooth(
     if q_scale is not None and abs(q_scale - result.q_scale) > 1e-12 * result.q_scale:
         raise ValueError(f"rts_smooth: q_scale {q_scale} differs from the filter's {result.q_scale}")
     F, K = result.quats.shape[:2]
-    if result.buffers is not None:
-        qfc, _, omc = result.buffers  # np.take copies non-contiguous arrays whole: use the buffers
-    else:
-        qfc, omc = (np.ascontiguousarray(np.moveaxis(a, -1, 0)) for a in (result.quats, result.omega))
-    dt_ = result.dt
+    if result.state_rows is None:
+        raise ValueError("rts_smooth needs a KalmanResult from kalman_filter (its state rows)")
+    rows = result.state_rows
     if F == 1:
         return np.ascontiguousarray(result.quats)
     T = result.P[0].shape[0]
@@ -873,10 +872,8 @@ def rts_smooth(
         else:
             ci = np.minimum(t, T - 1)
             c00, c01, c10, c11 = (np.take(c, ci, axis=1) for c in C)
-        b = np.take(qfc, t, axis=1)
-        b = (b[0], b[1], b[2], b[3])
-        v = np.take(omc, t, axis=1)
-        v *= dt_
+        st = np.take(rows, t, axis=0).transpose(2, 0, 1).copy()  # [7, B, K]: the filtered q̂_t, v̂_t
+        b, v = (st[0], st[1], st[2], st[3]), st[4:]
         a = qmul_c(b, qexp_c(v[0], v[1], v[2]))  # the prediction q̂⁻_t+1 = q̂_t ⊗ Exp(v̂_t), recomputed (not stored)
         dth = qlog_c(*qconjmul_c(a, s[:4]))
         dv = (s[4] - v[0], s[5] - v[1], s[6] - v[2])
@@ -886,11 +883,9 @@ def rts_smooth(
         return qs + tuple(v[i] + c10[i] * dth[i] + c11[i] * dv[i] for i in range(3))
 
     def guess(idx: np.ndarray) -> State:
-        t = np.maximum(F - 1 - idx, 0)
-        a, v = np.take(qfc, t, axis=1), np.take(omc, t, axis=1)
-        v *= dt_
-        return (a[0], a[1], a[2], a[3], v[0], v[1], v[2])
+        st = np.take(rows, np.maximum(F - 1 - idx, 0), axis=0).transpose(2, 0, 1).copy()
+        return tuple(st)
 
-    init = tuple(qfc[i, F - 1][None] for i in range(4)) + tuple(omc[i, F - 1][None] * dt_ for i in range(3))
+    init = tuple(rows[F - 1, :, i][None].copy() for i in range(7))
     run_blocked(plan, step, init, guess, _state_dist)
     return out[:F]

@@ -152,9 +152,8 @@ class Model:
         if valid is None:
             valid = np.isfinite(sensor_quats).all(-1)
         sensor_quats = np.where(valid[..., None], sensor_quats, rot.identity())
-        x, ok = features.window_features(sensor_quats, valid, self.config, pelvis_relative)
+        x, ok, limbs = features.window_features(sensor_quats, valid, self.config, pelvis_relative, with_limbs=True)
         n = x.shape[0]
-        limbs = features.relative_limbs(features.forward_fill(sensor_quats, ok), pelvis_relative)
         rel = np.empty((n, body.N_SEGMENTS, 4))
         log_var = None
         for s in range(0, n, chunk):
