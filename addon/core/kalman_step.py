@@ -10,39 +10,42 @@ import numpy as np
 
 from .kalman import _TINY, FilterParams, _prepare_r, initial_covariance, process_noise
 
-
-def _product_tables(rows: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Index and sign tables ``(ia [4, 4], ib [4, 4], sign [4, 4, 1])`` of a quaternion product.
-
-    ``rows`` spells each output component as four signed terms, e.g. ``"+ww-xx-yy-zz"``. Tables
-    are term-first: ``(a.take(ia, 0) * b.take(ib, 0) * sign).sum(0)`` adds term 0, 1, 2, 3 of
-    every component left to right (``x - y`` is ``x + (-y)`` exactly), so the products give the
-    floating-point numbers of the scalar formulas.
-    """
-    ia, ib, sign = np.zeros((4, 4), int), np.zeros((4, 4), int), np.zeros((4, 4, 1))
-    for o, row in enumerate(rows):
-        for t in range(4):
-            s, x, y = row[3 * t:3 * t + 3]
-            ia[t, o], ib[t, o], sign[t, o, 0] = "wxyz".index(x), "wxyz".index(y), 1.0 if s == "+" else -1.0
-    return ia, ib, sign
-
-
-#: ``a ⊗ b`` and ``conj(a) ⊗ b``, term order as in :func:`kalman.qmul_c`.
-_MUL = _product_tables(("+ww-xx-yy-zz", "+wx+xw+yz-zy", "+wy-xz+yw+zx", "+wz+xy-yx+zw"))
-_CONJ_MUL = _product_tables(("+ww+xx+yy+zz", "+wx-xw-yz+zy", "+wy+xz-yw-zx", "+wz-xy+yx-zw"))
-_IDENTITY = np.array([[1.0], [0.0], [0.0], [0.0]])
-
-
-# Ufuncs called directly, results written in place where possible: on these tiny arrays the
-# per-call overhead is the cost (``np.multiply(a, b, out)`` is ~40 % cheaper than ``a * b``).
+# Ufuncs called directly with their output array: on these tiny arrays the per-call overhead is
+# the cost, and a same-shape contiguous operation is ~3x cheaper than a broadcast or strided one,
+# so operands are gathered (``take``) into the output's shape first.
 _mul, _add, _div = np.multiply, np.add, np.divide
 
 
-def _product(a: np.ndarray, b: np.ndarray, tables: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-    """A quaternion product of component-first ``a, b [4, K]`` (see :func:`_product_tables`)."""
-    ia, ib, sign = tables
-    m = a.take(ia, 0)
-    _mul(m, b.take(ib, 0), m)
+def _product_terms(rows: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Component and sign tables ``(ca [4, 4], cb [4, 4], sign [4, 4])`` of a quaternion product.
+
+    ``rows`` spells each output component as four signed terms, e.g. ``"+ww-xx-yy-zz"``; the
+    tables are term-first (``[term, component]``). Adding term 0, 1, 2, 3 left to right gives
+    the floating-point numbers of the scalar formula (``x - y`` is ``x + (-y)`` exactly).
+    """
+    ca, cb, sign = np.zeros((4, 4), int), np.zeros((4, 4), int), np.zeros((4, 4))
+    for o, row in enumerate(rows):
+        for t in range(4):
+            sg, x, y = row[3 * t:3 * t + 3]
+            ca[t, o], cb[t, o], sign[t, o] = "wxyz".index(x), "wxyz".index(y), 1.0 if sg == "+" else -1.0
+    return ca, cb, sign
+
+
+#: ``a ⊗ b`` and ``conj(a) ⊗ b``, term order as in :func:`kalman.qmul_c`.
+_MUL = _product_terms(("+ww-xx-yy-zz", "+wx+xw+yz-zy", "+wy-xz+yw+zx", "+wz+xy-yx+zw"))
+_CONJ_MUL = _product_terms(("+ww+xx+yy+zz", "+wx-xw-yz+zy", "+wy+xz-yw-zx", "+wz-xy+yx-zw"))
+_IDENTITY = np.array([[1.0], [0.0], [0.0], [0.0]])
+
+
+def _flat(comp: np.ndarray, comp_stride: int, seg_stride: int, K: int, offset: int = 0) -> np.ndarray:
+    """Flat indices ``[..., K]`` of components ``comp`` of K segments in an array of the given strides."""
+    return comp[..., None] * comp_stride + np.arange(K) * seg_stride + offset
+
+
+def _product(a: np.ndarray, ia: np.ndarray, b: np.ndarray, ib: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """A quaternion product ``[4, K]``: the terms gathered by flat indices ``ia, ib [4, 4, K]``."""
+    m = a.take(ia)
+    _mul(m, b.take(ib), m)
     _mul(m, sign, m)
     out = _add(m[0], m[1])  # term 0 + term 1 + term 2 + term 3, left to right
     _add(out, m[2], out)
@@ -50,15 +53,18 @@ def _product(a: np.ndarray, b: np.ndarray, tables: tuple[np.ndarray, np.ndarray,
 
 
 def _norm3(v: np.ndarray) -> np.ndarray:
-    """``sqrt(x² + y² + z²)`` of component-first ``v [3, K]``, summed left to right."""
+    """``sqrt(x² + y² + z²)`` of component-first ``v [3, N]``, summed left to right."""
     s = _mul(v, v)
     n2 = _add(s[0], s[1])
     _add(n2, s[2], n2)
     return np.sqrt(n2, n2)
 
 
-def _exp(v: np.ndarray) -> np.ndarray:
-    """``Exp(v)`` of rotation vectors ``v [3, K]`` → ``[4, K]`` (``sin(a/2)/a`` taken as 1/2 at 0)."""
+def _exp(v: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``Exp(v)`` of rotation vectors ``v [3, N]`` → ``[4, N]`` (``sin(a/2)/a`` taken as 1/2 at 0).
+
+    ``rows [3, N]``: ``np.arange(N)`` per row (spreads the per-vector factor over the components).
+    """
     a = _norm3(v)
     h = _mul(a, 0.5)
     k = np.sin(h)
@@ -67,7 +73,7 @@ def _exp(v: np.ndarray) -> np.ndarray:
         k[a == 0.0] = 0.5
     out = np.empty((4,) + a.shape)
     np.cos(h, out[0])
-    _mul(v, k, out[1:])
+    _mul(v, k.take(rows), out[1:])
     return out
 
 
@@ -93,11 +99,20 @@ class KalmanStep:
         self.params = params
         self.dt = float(dt)
         self.q_scale = float(q_scale)
-        self.K = int(np.asarray(params.r_var).shape[0])
-        self._qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (self.K, 3)).T, dtype=float)
+        self.K = K = int(np.asarray(params.r_var).shape[0])
+        self._qn = tuple(np.ascontiguousarray(np.broadcast_to(a, (K, 3)).T, dtype=float)
                          for a in process_noise(params, dt, q_scale))
-        self._r = np.ascontiguousarray(_prepare_r(params, self.K, 1, None).T)
-        self._all = np.ones(self.K, bool)
+        self._r = np.ascontiguousarray(_prepare_r(params, K, 1, None).T)
+        self._all = np.ones(K, bool)
+        # gather tables (flat indices): q, p [4, K]; e = Exp([θ | v]) [4, 2K]; z [K, 4] or [4, K]
+        (ma, mb, ms), (ca, cb, cs) = _MUL, _CONJ_MUL
+        self._t_predict = (_flat(ma, K, 1, K), _flat(mb, 2 * K, 1, K, K), np.repeat(ms[..., None], K, -1))
+        self._t_innov = (_flat(ca, K, 1, K), _flat(cb, 1, 4, K), _flat(cb, K, 1, K), np.repeat(cs[..., None], K, -1))
+        self._t_update = (_flat(ma, K, 1, K), _flat(mb, 2 * K, 1, K))
+        j = np.arange(2 * K)
+        self._rows2 = np.tile(j, (3, 1))                                # [3, 2K] → per-vector factor
+        self._rep_d = (np.arange(1, 4)[:, None] * K + j % K)            # d[1:] twice: [z | z]
+        self._rep_k = np.tile(j % K, (3, 1))
         self.reset()
 
     def reset(self) -> None:
@@ -105,9 +120,9 @@ class KalmanStep:
         self._q = np.zeros((4, self.K))
         self._q[0] = 1.0
         self._v = np.zeros((3, self.K))
-        self._exp_v = _exp(self._v)  # Exp(v) for the next prediction
+        self._e = _exp(np.zeros((3, 2 * self.K)), self._rows2)  # [Exp(θ) | Exp(v)]: Exp(v) predicts next
         self._P = tuple(np.array(p) for p in initial_covariance((3, self.K), self.dt))
-        self._gains: tuple[np.ndarray, np.ndarray] | None = None  # (k0, k1) [3, K] once steady
+        self._gains: np.ndarray | None = None  # [k0 | k1] [3, 2K] once steady
         self.n = 0
 
     @property
@@ -124,42 +139,42 @@ class KalmanStep:
         """Filter one sample ``z [K, 4]``; ``ok`` False (or False per segment, ``[K]``) = predict only."""
         zz = np.asarray(z, dtype=float)
         n2 = np.einsum("ki,ki->k", zz, zz)
+        ia, iz, iy, sign = self._t_innov
         if ok is True and all(1e-12 < a < math.inf for a in n2.tolist()):  # the usual frame: cheaper test
-            good, all_good, y = self._all, True, zz.T
+            good, all_good, y = self._all, True, zz
         else:
             good = np.isfinite(n2) & (n2 > 1e-12)
             if ok is not True:
                 good &= np.broadcast_to(np.asarray(ok, bool), (self.K,))
             all_good = bool(good.all())
-            y = np.where(good, zz.T, _IDENTITY)
+            y, iz = np.where(good, zz.T, _IDENTITY), iy
         # predict: q⁻ = q ⊗ Exp(v); innovation z = Log(q⁻⁻¹ ⊗ y), the short path
-        p = _product(self._q, self._exp_v, _MUL)
-        d = _product(p, y, _CONJ_MUL)
+        qa, eb, msign = self._t_predict
+        p = _product(self._q, qa, self._e, eb, msign)
+        d = _product(p, ia, y, iz, sign)
         sn = _norm3(d[1:])
         kk = np.array(list(map(math.atan2, sn.tolist(), np.abs(d[0]).tolist())))  # math.atan2: numpy's SIMD arctan2 can differ in the last bit
         _mul(kk, np.copysign(2.0, d[0]), kk)
         _div(kk, np.maximum(sn, _TINY), kk)
-        zv = _mul(d[1:], kk)
         if self._gains is not None and all_good and r_var is None:
-            k0, k1 = self._gains
+            gains = self._gains
         else:
             r = self._r if r_var is None else np.ascontiguousarray(np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3)).T)
-            k0, k1 = self._update_covariance(r, good, all_good and r_var is None)
-        # update: θ = k0 z, v += k1 z; Exp(θ) for this step and Exp(v) for the next in one call
-        K = self.K
-        tv = np.empty((3, 2 * K))
-        _mul(k0, zv, tv[:, :K])
-        _mul(k1, zv, tv[:, K:])
-        _add(tv[:, K:], self._v, tv[:, K:])
-        self._v = tv[:, K:]
-        e = _exp(tv)
-        self._q = _product(p, e[:, :K], _MUL)
-        self._exp_v = e[:, K:]
+            gains = self._update_covariance(r, good, all_good and r_var is None)
+        # update: [θ | v] = [k0 z | v + k1 z]; Exp(θ) for this step and Exp(v) for the next in one call
+        tv = _mul(d.take(self._rep_d), kk.take(self._rep_k))
+        _mul(tv, gains, tv)
+        v = tv[:, self.K:]
+        _add(v, self._v, v)
+        self._v = v
+        self._e = e = _exp(tv, self._rows2)
+        pa, eb = self._t_update
+        self._q = _product(p, pa, e, eb, msign)
         self.n += 1
         return self._q.T.copy()
 
-    def _update_covariance(self, r: np.ndarray, good: np.ndarray, steady_candidate: bool) -> tuple[np.ndarray, np.ndarray]:
-        """One step of the covariance recursion (``good [K]``: measured segments); the gains ``(k0, k1)``.
+    def _update_covariance(self, r: np.ndarray, good: np.ndarray, steady_candidate: bool) -> np.ndarray:
+        """One step of the covariance recursion (``good [K]``: measured segments); the gains ``[k0 | k1] [3, 2K]``.
 
         ``steady_candidate``: every segment measured with the stored ``R``; when the covariances
         then no longer change the gains are kept for the following steps.
@@ -182,9 +197,8 @@ class KalmanStep:
         a *= g
         a += 1.0 - g
         new = (a * pp00, a * pp01, pp11 - k1 * pp01)
-        if steady_candidate and all(np.all(np.abs(n - o) <= self.STEADY_RTOL * np.abs(o)) for n, o in zip(new, self._P)):
-            self._gains = (k0, k1)
-        else:
-            self._gains = None
+        gains = np.concatenate((k0, k1), axis=1)
+        steady = steady_candidate and all(np.all(np.abs(n - o) <= self.STEADY_RTOL * np.abs(o)) for n, o in zip(new, self._P))
+        self._gains = gains if steady else None
         self._P = new
-        return k0, k1
+        return gains
