@@ -487,14 +487,16 @@ def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.nda
     if signs is None:
         return
     for b in range(1, plan.blocks):
-        if np.all(signs[b] > 0):
+        flip = np.flatnonzero(signs[b] < 0)
+        if flip.size == 0:
             continue
         a0, a1 = plan.kept(b)
         for a in arrays:
-            if rows_first:
-                a[a0:a1] *= signs[b][:, None]
-            else:
-                a[:, a0:a1] *= signs[b]
+            for k in flip.tolist():  # only the flipped segments (usually the global pelvis row alone)
+                if rows_first:
+                    a[a0:a1, k] *= -1.0
+                else:
+                    a[:, a0:a1, k] *= -1.0
 
 
 # --------------------------------------------------------------------------- covariances
