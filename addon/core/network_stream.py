@@ -25,6 +25,11 @@ for _col, _terms in enumerate(((("yy", -2), ("zz", -2)), (("xy", 2), ("wz", -2))
     for _ij, _c in _terms:
         _QQ_TO_MAT["wxyz".index(_ij[0]) * 4 + "wxyz".index(_ij[1]), _col] = _c
 _MAT_ONE = np.array([1.0, 0, 0, 0, 1, 0, 0, 0, 1])
+# Gathers that replace broadcasting (a same-shape operation is the cheaper numpy call):
+# the flat (q qᵀ) of 5 quaternions [5, 4] as two [5, 16] takes, the diagonal ones for 5 matrices.
+_OUTER_I = np.arange(5)[:, None] * 4 + np.repeat(np.arange(4), 4)
+_OUTER_J = np.arange(5)[:, None] * 4 + np.tile(np.arange(4), 4)
+_MAT_ONE5 = np.tile(_MAT_ONE, (5, 1))
 
 
 class _BoundRun:
@@ -95,6 +100,9 @@ class NetworkStream:
             # each knee's lower-leg row and its _HINGE_PERM shuffle, as flat indices into rel [4, 4]
             cols = features._HINGE_COLS[:self._hinges, None] * 4
             self._hinge_idx = np.stack((cols + np.arange(4), cols + features._HINGE_PERM))
+            # each knee's angle in y [1, D_out] repeated over the 4 components, and the signs
+            self._angle_idx = np.repeat(np.arange(self._hinges), 4).reshape(-1, 4)
+            self._hinge_sign = np.tile(features._HINGE_SIGN, (self._hinges, 1))
 
     def reset(self) -> None:
         self._history = None
@@ -115,10 +123,10 @@ class NetworkStream:
             return rot.identity((body.N_SEGMENTS,)), None, False
         q = self._last
         if self._fast:  # the same numbers as features.relative_limbs / frame_vectors / gravity_in_pelvis, in fewer calls
-            limbs = q[features.LIMB_COLUMNS]
-            rel = limbs if self.pelvis_relative else limbs @ (q[0][_L_IDX] * _L_SIGN).T
+            limbs = q.take(features.LIMB_COLUMNS, 0)
+            rel = limbs if self.pelvis_relative else limbs @ (q.take(_L_IDX) * _L_SIGN).T
             both = np.concatenate((rel, q[:1]))                      # the pelvis last, for gravity
-            mats = (both[:, :, None] * both[:, None, :]).reshape(5, 16) @ _QQ_TO_MAT + _MAT_ONE
+            mats = np.add(np.multiply(both.take(_OUTER_I), both.take(_OUTER_J)) @ _QQ_TO_MAT, _MAT_ONE5)
             vec = mats[:4].reshape(-1)
             rel = rel[None]
         else:
@@ -163,7 +171,10 @@ class NetworkStream:
         src[p:l] = qs[0]
         src[l:h] = rel[0]
         if self._hinges:  # q_lower ⊗ Rx(−θ), as in decode_output
-            half = -0.5 * y[0, y.shape[1] - self._hinges:, None].astype(float)
+            half = y.take(self._angle_idx + (y.shape[1] - self._hinges)).astype(float)
+            np.multiply(half, -0.5, half)
             lower, perm = rel.take(self._hinge_idx)
-            np.add(lower * np.cos(half), perm * (features._HINGE_SIGN * np.sin(half)), out=src[h:])
+            c, sn = np.cos(half), np.sin(half)
+            np.multiply(np.multiply(sn, self._hinge_sign, sn), perm, sn)
+            np.add(np.multiply(c, lower, c), sn, src[h:])
         return src.take(self._plan, 0)
