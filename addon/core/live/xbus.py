@@ -32,6 +32,7 @@ MID_GOTO_CONFIG = 0x30
 MID_GOTO_MEASUREMENT = 0x10
 MID_SET_OUTPUT_CONFIGURATION = 0xC0
 HEADER = b"\xfa\xff"
+_MTDATA2_START = b"\xfa\xff\x36"  # preamble, master BID, MTData2 MID
 #: Larger payloads are treated as damage (the official maximum is 8185; MTData2 stays far below).
 MAX_PAYLOAD = 2048
 
@@ -313,11 +314,14 @@ class XbusDecoder:
         n = len(data)
         # fast path: nothing buffered and ``data`` is exactly one checksum-valid MTData2 frame
         # (the usual read); anything else goes through the general framing below, unchanged
-        if (not self._buf and n >= 5 and data[0] == PREAMBLE and data[1] == BID_MASTER
-                and data[2] == MID_MTDATA2 and data[3] == n - 5 < 0xFF and data[3] <= self.max_payload
-                and not sum(data[1:]) & 0xFF):
+        if (not self._buf and n >= 5 and data[:3] == _MTDATA2_START and data[3] == n - 5 < 0xFF
+                and data[3] <= self.max_payload and not (sum(data) - PREAMBLE) & 0xFF):
             self.stats.bytes += n
-            pkt = self._mtdata2(bytes(data[4:-1]), host_time)
+            lay = self._layout
+            if lay is not None and n - 5 == lay.size and lay.heads.unpack_from(data, 4) == lay.want:
+                pkt = self._fast(lay, data, 4, host_time)  # read in place: no payload copy
+            else:
+                pkt = self._mtdata2(bytes(data[4:-1]), host_time)
             return [] if pkt is None else [pkt]
         out: list[Packet] = []
         for mid, payload in self.messages(data):
@@ -334,7 +338,7 @@ class XbusDecoder:
     def _mtdata2(self, payload: bytes, host_time: float) -> Packet | None:
         lay = self._layout
         if lay is not None and len(payload) == lay.size and lay.heads.unpack(payload) == lay.want:
-            return self._fast(lay, payload, host_time)
+            return self._fast(lay, payload, 0, host_time)
         m = parse_mtdata2(payload)
         if m is not None and m.quat is not None:
             self._layout = _Layout.learn(payload)
@@ -354,9 +358,9 @@ class XbusDecoder:
         q = m.quat
         return Packet(m.packet_counter, t, _PORT_SENSOR, (q / math.sqrt(float(q @ q)))[None], host_time)
 
-    def _fast(self, lay: "_Layout", payload: bytes, host_time: float) -> Packet | None:
-        """:meth:`_mtdata2` for a payload with the learnt item layout (same checks, same counts)."""
-        v = lay.values.unpack(payload)
+    def _fast(self, lay: "_Layout", buf: bytes, offset: int, host_time: float) -> Packet | None:
+        """:meth:`_mtdata2` for a payload with the learnt item layout at ``buf[offset:]`` (same checks, same counts)."""
+        v = lay.values.unpack_from(buf, offset)
         pc = v[lay.i_pc] if lay.i_pc is not None else None
         if pc is not None:
             self.stats.dropped += self._seq.update(pc)
