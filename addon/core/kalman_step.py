@@ -94,6 +94,8 @@ class KalmanStep:
 
     #: Relative change of every covariance below which the recursion counts as converged.
     STEADY_RTOL = 1e-15
+    #: Steps of the recursion precomputed after a reset (it converges in ~130 with the shipped model).
+    MAX_TRANSIENT = 1000
 
     def __init__(self, params: FilterParams, dt: float, q_scale: float = 1.0):
         self.params = params
@@ -113,7 +115,18 @@ class KalmanStep:
         self._rows2 = np.tile(j, (3, 1))                                # [3, 2K] → per-vector factor
         self._rep_d = (np.arange(1, 4)[:, None] * K + j % K)            # d[1:] twice: [z | z]
         self._rep_k = np.tile(j % K, (3, 1))
+        self._transient = self._warm_up()
         self.reset()
+
+    def _warm_up(self) -> list[tuple[np.ndarray, tuple]]:
+        """``(gains, covariances)`` of each step after :meth:`reset` while every segment is measured
+        with the stored ``R``, up to the steady state: data-independent, so computed once here."""
+        self._P = initial_covariance((3, self.K), self.dt)
+        self._gains = None
+        steps = []
+        while self._gains is None and len(steps) < self.MAX_TRANSIENT:
+            steps.append((self._update_covariance(self._r, self._all, True), self._P))
+        return steps
 
     def reset(self) -> None:
         """Back to the prior (identity, zero velocity, uninformative covariance)."""
@@ -123,6 +136,7 @@ class KalmanStep:
         self._e = _exp(np.zeros((3, 2 * self.K)), self._rows2)  # [Exp(θ) | Exp(v)]: Exp(v) predicts next
         self._P = tuple(np.array(p) for p in initial_covariance((3, self.K), self.dt))
         self._gains: np.ndarray | None = None  # [k0 | k1] [3, 2K] once steady
+        self._track: int | None = 0  # index into _transient while every step so far had it as its gains
         self.n = 0
 
     @property
@@ -158,7 +172,15 @@ class KalmanStep:
         _div(kk, np.maximum(sn, _TINY), kk)
         if self._gains is not None and all_good and r_var is None:
             gains = self._gains
+        elif self._track is not None and all_good and r_var is None:  # the precomputed transient
+            gains, self._P = self._transient[self._track]
+            self._track += 1
+            if self._track == len(self._transient):
+                self._track = None
+                if len(self._transient) < self.MAX_TRANSIENT:  # it ended steady
+                    self._gains = gains
         else:
+            self._track = None
             r = self._r if r_var is None else np.ascontiguousarray(np.broadcast_to(np.asarray(r_var, dtype=float), (self.K, 3)).T)
             gains = self._update_covariance(r, good, all_good and r_var is None)
         # update: [θ | v] = [k0 z | v + k1 z]; Exp(θ) for this step and Exp(v) for the next in one call
