@@ -136,7 +136,7 @@ class KalmanStep:
         self._e = _exp(np.zeros((3, 2 * self.K)), self._rows2)  # [Exp(θ) | Exp(v)]: Exp(v) predicts next
         self._P = tuple(np.array(p) for p in initial_covariance((3, self.K), self.dt))
         self._gains: np.ndarray | None = None  # [k0 | k1] [3, 2K] once steady
-        self._track: int | None = 0  # index into _transient while every step so far had it as its gains
+        self._track: int | None = 0 if self._transient else None  # index into _transient while on it
         self.n = 0
 
     @property
