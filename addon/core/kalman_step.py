@@ -154,7 +154,8 @@ class KalmanStep:
         zz = np.asarray(z, dtype=float)
         n2 = np.einsum("ki,ki->k", zz, zz)
         ia, iz, iy, sign = self._t_innov
-        if ok is True and all(1e-12 < a < math.inf for a in n2.tolist()):  # the usual frame: cheaper test
+        n2l = n2.tolist()
+        if ok is True and math.isfinite(sum(n2l)) and min(n2l) > 1e-12:  # the usual frame, cheaply (nan or inf: the sum is not finite)
             good, all_good, y = self._all, True, zz
         else:
             good = np.isfinite(n2) & (n2 > 1e-12)

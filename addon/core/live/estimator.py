@@ -22,12 +22,17 @@ LIVE_MODES = ("kalman", "kalman_conf", "ema", "one_euro", "none")
 VARIANCE_MODES = ("kalman_conf",)
 
 
+#: The left-multiplication matrix of ``(w, x, y, z)`` is ``p[_LEFT_IDX] * _LEFT_SIGN``:
+#: rows (w, x, y, z), (−x, w, z, −y), (−y, −z, w, x), (−z, y, −x, w).
+_LEFT_IDX = np.array(((0, 1, 2, 3), (1, 0, 3, 2), (2, 3, 0, 1), (3, 2, 1, 0)))
+_LEFT_SIGN = np.array(((1.0, 1, 1, 1), (-1, 1, 1, -1), (-1, -1, 1, 1), (-1, 1, -1, 1)))
+
+
 def _left_multiply(p: np.ndarray, rel: np.ndarray) -> np.ndarray:
     """``p ⊗ rel`` for one quaternion ``p [4]`` and ``rel [K, 4]``: :func:`body.global_from_pelvis`
     as one ``[K, 4] @ [4, 4]`` product (the left-multiplication matrix of ``p``), a few µs per frame
     instead of ~30 ordered small-array operations."""
-    w, x, y, z = np.asarray(p, dtype=float).tolist()
-    m = np.array(((w, x, y, z), (-x, w, z, -y), (-y, -z, w, x), (-z, y, -x, w)))
+    m = np.multiply(np.asarray(p, dtype=float).take(_LEFT_IDX), _LEFT_SIGN)
     return np.asarray(rel, dtype=float) @ m
 
 
