@@ -155,7 +155,8 @@ class KalmanStep:
         n2 = np.einsum("ki,ki->k", zz, zz)
         ia, iz, iy, sign = self._t_innov
         n2l = n2.tolist()
-        if ok is True and math.isfinite(sum(n2l)) and min(n2l) > 1e-12:  # the usual frame, cheaply (nan or inf: the sum is not finite)
+        # the usual frame, tested cheaply (a nan or inf makes the sum non-finite)
+        if ok is True and math.isfinite(sum(n2l)) and min(n2l) > 1e-12:
             good, all_good, y = self._all, True, zz
         else:
             good = np.isfinite(n2) & (n2 > 1e-12)
@@ -168,7 +169,8 @@ class KalmanStep:
         p = _product(self._q, qa, self._e, eb, msign)
         d = _product(p, ia, y, iz, sign)
         sn = _norm3(d[1:])
-        kk = np.array(list(map(math.atan2, sn.tolist(), np.abs(d[0]).tolist())))  # math.atan2: numpy's SIMD arctan2 can differ in the last bit
+        # math.atan2, as the scalar form: numpy's SIMD arctan2 can differ in the last bit
+        kk = np.array(list(map(math.atan2, sn.tolist(), np.abs(d[0]).tolist())))
         _mul(kk, np.copysign(2.0, d[0]), kk)
         _div(kk, np.maximum(sn, _TINY), kk)
         if self._gains is not None and all_good and r_var is None:
