@@ -35,35 +35,47 @@ _MAT_ONE5 = np.tile(_MAT_ONE, (5, 1))
 class _BoundRun:
     """One onnxruntime call per sample into preallocated buffers (IOBinding; ~6 µs less per call).
 
-    The input is an ``OrtValue`` over :attr:`x` (write features there before :meth:`run`); the
-    outputs land in the arrays of :attr:`outputs`, overwritten by every run, in the order of
-    ``Model._outputs`` (so :meth:`run` returns what ``Model._run_all`` returns, same numbers).
+    The input is an ``OrtValue`` over :attr:`x` ``[1, D]`` (write the features there before
+    :meth:`run`); the outputs land in preallocated arrays, overwritten by every run, in the order
+    of ``Model._outputs``, so :meth:`run` returns what ``Model._run_all`` returns (same numbers).
+    When the session cannot be bound that way (an output of unknown size, an unexpected type)
+    :meth:`run` simply calls ``Model._run_all``.
     """
 
     _DTYPES = {"tensor(float)": np.float32, "tensor(double)": np.float64}
 
-    def __init__(self, model: "Model") -> None:
+    def __init__(self, model: "Model", size: int) -> None:
+        self.x = np.zeros((1, size), np.float32)
+        self._model = model
+        try:
+            self._io, self._outputs = self._bind(model)
+        except Exception:  # noqa: BLE001 - any binding problem: the plain call still works
+            self._io = self._outputs = None
+
+    def _bind(self, model: "Model"):
         import onnxruntime as ort
 
         session = model._session
         (inp,) = session.get_inputs()
-        self.x = np.zeros((1, int(inp.shape[1])), np.float32)
-        self._io = session.io_binding()
-        self._io.bind_ortvalue_input(inp.name, ort.OrtValue.ortvalue_from_numpy(self.x))
+        io = session.io_binding()
+        io.bind_ortvalue_input(inp.name, ort.OrtValue.ortvalue_from_numpy(self.x))
         info = {o.name: o for o in session.get_outputs()}
-        self.outputs = []
+        outputs = []
         for name in model._outputs:
             o = info[name]
             buf = np.empty([1] + [int(d) for d in o.shape[1:]], self._DTYPES[o.type])
-            self._io.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
-            self.outputs.append(buf)
+            io.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
+            outputs.append(buf)
         self._session = session
-        self._model = model
+        return io, outputs
 
     def run(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """``(pose, log_var | None, rel_quats | None)`` for the features in :attr:`x`."""
+        m = self._model
+        if self._io is None:
+            return m._run_all(self.x)
         self._session.run_with_iobinding(self._io)
-        res, m = self.outputs, self._model
+        res = self._outputs
         return res[0], (res[1] if m.has_variance else None), (res[-1] if m.has_quats else None)
 
 
@@ -132,10 +144,10 @@ class NetworkStream:
         else:
             rel = features.relative_limbs(q[None], self.pelvis_relative)
             vec = features.frame_vectors(rel, self.model.config)[0]
-        if self._bound is None:
-            self._bound = _BoundRun(self.model)
-        x = self._bound.x[0]
         n = vec.shape[0]
+        if self._bound is None:
+            self._bound = _BoundRun(self.model, n * len(self._lags) + (3 if self._gravity else 0))
+        x = self._bound.x[0]
         if self._size == 1:  # window [0]: no history to keep
             x[:n] = vec
         else:
