@@ -86,10 +86,12 @@ class KalmanStep:
     few numpy calls over all segments, with the batch form's exact operation order.
 
     The covariance recursion does not depend on the data: with every segment measured and the
-    stored ``R`` it converges to its steady state, after which the gains are constant. Once one
+    stored ``R`` it converges to its steady state, after which the gains are constant. Its
+    transient after a reset is therefore computed once, at construction, and looked up; once one
     step leaves the covariances unchanged (to 1e-15 relative: a few axes end in a last-bit cycle
-    rather than on a fixed point) the recursion is skipped and the last gains are reused, until
-    a missing measurement or a per-sample ``r_var`` makes it move again.
+    rather than on a fixed point, so outputs move by ≲ 2e-15) the last gains are reused. A missing
+    measurement or a per-sample ``r_var`` puts the filter back on the recursion, every step,
+    until it is steady again.
     """
 
     #: Relative change of every covariance below which the recursion counts as converged.
