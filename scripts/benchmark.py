@@ -33,6 +33,7 @@ from addon.core.take import Take, resample  # noqa: E402
 from scripts.bench import smoothing_bench  # noqa: E402
 
 ONE_HOUR = 216_000  # frames at 60 Hz
+REPEATS = 3  # offline figures: best of this many runs
 TARGETS = {"pipeline_fps": 100_000, "step_p99_ms": 0.5, "bake_ratio": 100, "one_hour_take_s": 10.0}
 
 
@@ -94,19 +95,25 @@ def bench_offline(model: Model) -> dict:
         nonlocal net
         net = model.predict(sensors, valid)
 
-    t_net = _best(run_net, 1)
+    recording = Take("one_hour_recording", 60.0, sensor_quats=sensors, sensor_valid=valid, offsets_m=take.offsets())
+    # the first run in a fresh process also pays for faulting in its memory: reported apart ("cold");
+    # the figures are the best of REPEATS runs, as timeit does
+    t0 = time.perf_counter()
+    estimate(recording, model, mode="rts")
+    t_cold = time.perf_counter() - t0
+    t_net = _best(run_net, REPEATS)
     rts_s = model.meta.get("smoothing_defaults", {}).get("rts", 0.5)
     kf_s = model.meta.get("smoothing_defaults", {}).get("kalman", 0.5)
     sm = smoothing_bench.bench_offline(net.rel_quats, model.filter_params, model.fps,
-                                       q_scale=smoothing.strength_to_q_scale(rts_s), repeats=1)
-    recording = Take("one_hour_recording", 60.0, sensor_quats=sensors, sensor_valid=valid, offsets_m=take.offsets())
-    t_pipe = _best(lambda: estimate(recording, model, mode="rts"), 1)
-    t_scored = _best(lambda: estimate(take, model, mode="rts"), 1)
+                                       q_scale=smoothing.strength_to_q_scale(rts_s), repeats=REPEATS)
+    t_pipe = _best(lambda: estimate(recording, model, mode="rts"), REPEATS)
+    t_scored = _best(lambda: estimate(take, model, mode="rts"), REPEATS)
     base = loop_pipeline_fps(model, take, kf_s)
     return {"frames": n, "source": origin, "network_fps": n / t_net, "kalman_fps": sm["kalman_fps"],
             "rts_fps": sm["rts_fps"], "pipeline_fps": n / t_pipe, "baseline_loop_pipeline_fps": base,
             "pipeline_mode": "recording → network → Kalman + RTS → global poses",
-            "pipeline_with_metrics_fps": n / t_scored,
+            "pipeline_with_metrics_fps": n / t_scored, "pipeline_cold_first_run_fps": n / t_cold,
+            "repeats": REPEATS,
             "speedup_vs_loop": (n / t_pipe) / base}
 
 

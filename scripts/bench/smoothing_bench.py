@@ -74,17 +74,17 @@ def bench_offline(quats, params, fps: float = 60.0, q_scale: float = 0.3, repeat
 
     F = int(quats.shape[0])
     dt = 1.0 / fps
-    res = kf.kalman_filter(quats, params, dt, q_scale=q_scale)
+    res = kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False)
     kf.rts_smooth(res)
     t_kf = _best(lambda: kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False), repeats)
     holder = {}
 
     def forward():
         holder.clear()  # free the previous result first: the same memory footprint as one run
-        holder["r"] = kf.kalman_filter(quats, params, dt, q_scale=q_scale)
+        holder["r"] = kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False)
 
     def both():
-        kf.rts_smooth(kf.kalman_filter(quats, params, dt, q_scale=q_scale))
+        kf.rts_smooth(kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False))
 
     t_fw = _best(forward, repeats)
     t_bw = _best(lambda: kf.rts_smooth(holder["r"]), repeats)
@@ -93,7 +93,7 @@ def bench_offline(quats, params, fps: float = 60.0, q_scale: float = 0.3, repeat
         "frames": F, "segments": int(quats.shape[1]), "q_scale": q_scale,
         "kalman_fps": F / t_kf[0], "rts_fps": F / t_rts[0],
         "kalman_fps_cpu": F / t_kf[1], "rts_fps_cpu": F / t_rts[1],
-        "kalman_s": t_kf[0], "rts_s": t_rts[0], "forward_with_pred_s": t_fw[0], "backward_s": t_bw[0],
+        "kalman_s": t_kf[0], "rts_s": t_rts[0], "forward_s": t_fw[0], "backward_s": t_bw[0],
         "backward_fps_cpu": F / t_bw[1],
         "blocks": res.stats["blocks"], "warmup": res.stats["warmup"], "reruns": res.stats["reruns"],
     }

@@ -126,41 +126,45 @@ def _nearest_above(tree: _Tree, j: int, cands: set[int]) -> int | None:
     return next((a for a in tree.ancestors(j) if a in cands), None)
 
 
-def _leg(tree: _Tree, roles: dict, side: str) -> dict[str, int] | None:
-    """The first lower leg (nearest the root) with an upper-leg joint above it; the thigh is the nearest
-    such joint (so a hip helper above the thigh, e.g. CMU's ``LHipJoint``, is passed over)."""
-    uppers = set(roles.get((side, "UpperLeg"), []))
-    for lo in sorted(roles.get((side, "LowerLeg"), []), key=tree.depth):
-        up = _nearest_above(tree, lo, uppers)
+def _limb(tree: _Tree, roles: dict, side: str, mid: str, upper: tuple[str, ...], below: tuple[str, ...],
+          top: tuple[str, ...] = ()) -> dict[str, int] | None:
+    """One side's limb chain, keyed by segment.
+
+    The first ``mid`` joint (nearest the root) with a joint of one of the ``upper`` roles above it;
+    that upper joint is the *nearest* such one, so a helper above it (CMU's ``LHipJoint`` above the
+    thigh) is passed over. Then the ``below`` segments, each the nearest below the previous one
+    (foot, then toe), and the ``top`` segment (the clavicle: roles ``top``) nearest above the upper one.
+    """
+    def cands(*rs: str) -> list[int]:
+        return [j for r in rs for j in roles.get((side, r), [])]
+
+    for m in sorted(cands(mid), key=tree.depth):
+        up = _nearest_above(tree, m, set(cands(*upper)))
         if up is None:
             continue
-        chain = {"UpperLeg": up, "LowerLeg": lo}
-        ft = _first_below(tree, lo, roles.get((side, "Foot"), []))
-        if ft is not None:
-            chain["Foot"] = ft
-            toe = _first_below(tree, ft, roles.get((side, "Toe"), []))
-            if toe is not None:
-                chain["Toe"] = toe
+        chain = {upper[0]: up, mid: m}
+        anchor = m
+        for seg in below:
+            j = _first_below(tree, anchor, cands(seg))
+            if j is None:
+                break
+            chain[seg] = anchor = j
+        if top:
+            j = _nearest_above(tree, up, set(cands(*top)))
+            if j is not None:
+                chain[top[0]] = j
         return chain
     return None
+
+
+def _leg(tree: _Tree, roles: dict, side: str) -> dict[str, int] | None:
+    return _limb(tree, roles, side, "LowerLeg", ("UpperLeg",), ("Foot", "Toe"))
 
 
 def _arm(tree: _Tree, roles: dict, side: str) -> dict[str, int] | None:
-    shoulders = set(roles.get((side, "ShoulderOrUpperArm"), []))
-    uppers = set(roles.get((side, "UpperArm"), [])) | shoulders
-    for fa in sorted(roles.get((side, "ForeArm"), []), key=tree.depth):
-        up = _nearest_above(tree, fa, uppers)
-        if up is None:
-            continue
-        chain = {"UpperArm": up, "ForeArm": fa}
-        clav = _nearest_above(tree, up, set(roles.get((side, "Shoulder"), [])) | shoulders)
-        if clav is not None:
-            chain["Shoulder"] = clav
-        hand = _first_below(tree, fa, roles.get((side, "Hand"), []))
-        if hand is not None:
-            chain["Hand"] = hand
-        return chain
-    return None
+    """"Shoulder" (ShoulderOrUpperArm) is the upper arm when nothing upper-arm-like hangs below it, else the clavicle."""
+    return _limb(tree, roles, side, "ForeArm", ("UpperArm", "ShoulderOrUpperArm"), ("Hand",),
+                 ("Shoulder", "ShoulderOrUpperArm"))
 
 
 def _spread_spine(joints: list[int]) -> dict[str, int]:
