@@ -114,3 +114,23 @@ def test_guess_needs_consistent_chains():
     g = auto_map.guess_mapping(names_ok, parents_ok)
     assert g["LeftUpperLeg"] == "LeftThigh" and g["RightLowerLeg"] == "RightKnee" and g["T8"] == "Spine"
     assert g["Pelvis"] == "Hips" and g["Head"] == "Head" and "Neck" not in g
+
+
+def test_arms_down_rest_pose_renamed_to_mixamo(tmp_path):
+    """A rest pose with the arms down (3dsMax-friendly rig) and "Shoulder" meaning the upper arm there:
+    renamed to Mixamo's spelling ("Shoulder" = clavicle), the guess reads what the known convention reads."""
+    data = random_motion(skeleton("max"))
+    ref = B.read_bvh(write(tmp_path, "max.bvh", skeleton("max"), data))
+    assert ref.meta["convention"] == "cgspeed_3dsmax"
+    rename = {"lowerback": "Spine", "Chest": "Spine1", "Chest2": "Spine2", "lowerneck": "Neck", "Neck": "Neck1"}
+    for side in ("Left", "Right"):
+        rename.update({f"{side}Hip": f"{side}UpLeg", f"{side}Knee": f"{side}Leg", f"{side}Ankle": f"{side}Foot",
+                       f"{side}Toe": f"{side}ToeBase", f"{side}Collar": f"{side}Shoulder",
+                       f"{side}Shoulder": f"{side}Arm", f"{side}Elbow": f"{side}ForeArm", f"{side}Wrist": f"{side}Hand"})
+    J = skeleton("max")
+    for jt in J:
+        jt.name = rename.get(jt.name, jt.name)
+    t = B.read_bvh(write(tmp_path, "mixamo_max.bvh", J, data), units="cmu")
+    assert t.meta["convention"] == "auto" and t.meta["dropped_first_frame"] == ref.meta["dropped_first_frame"]
+    np.testing.assert_allclose(t.segment_quats, ref.segment_quats, atol=1e-9)
+    np.testing.assert_allclose(t.offsets_m, ref.offsets_m, atol=1e-9)
