@@ -13,6 +13,8 @@ that is not finite or not of unit norm drops only that sensor (counted as damage
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .types import DecodeStats, Packet, SeqTracker, Unwrap
@@ -101,28 +103,40 @@ class LineDecoder:
         if nmea_checksum(body) != want:
             self.stats.damaged += 1
             return None
+        if b"_" in body or b" " in body:  # int()/float() would accept "1_0" and padded numbers
+            self.stats.damaged += 1
+            return None
         return self._fields(body.split(b","), host_time)
 
     def _fields(self, f: list[bytes], host_time: float) -> Packet | None:
-        if f[0] != TALKER or len(f) < 3 or (len(f) - 3) % 5:
+        # plain Python on one line of ~25 short tokens: numpy's bytes → number casts cost ~10× more
+        n = len(f) - 3
+        if f[0] != TALKER or n < 0 or n % 5:
             self.stats.damaged += 1
             return None
         try:
             seq, t_us = int(f[1]), int(f[2])
-            cells = np.array(f[3:], dtype=bytes).reshape(-1, 5)
-            ids = cells[:, 0].astype(np.int64)
-            vals = cells[:, 1:].astype(float)
+            ids = [int(tok) for tok in f[3::5]]
+            vals = [float(tok) for k in range(3, len(f), 5) for tok in f[k + 1:k + 5]]
         except (ValueError, OverflowError):
             self.stats.damaged += 1
             return None
-        if not (0 <= seq <= 0xFFFF and 0 <= t_us <= 0xFFFFFFFF) or len(np.unique(ids)) != len(ids) \
-                or ((ids < 0) | (ids >= N_SENSORS)).any():
+        if not (0 <= seq <= 0xFFFF and 0 <= t_us <= 0xFFFFFFFF) or len(set(ids)) != len(ids) \
+                or any(i < 0 or i >= N_SENSORS for i in ids):
             self.stats.damaged += 1
             return None
-        with np.errstate(over="ignore", invalid="ignore"):
-            norm = np.sqrt(np.einsum("ij,ij->i", vals, vals))
-            keep = np.isfinite(norm) & (np.abs(norm - 1.0) <= QUAT_TOLERANCE)
-        self.stats.damaged += int(len(ids) - keep.sum())
+        keep_ids, keep_q = [], []
+        for k, sid in enumerate(ids):
+            w, x, y, z = vals[4 * k:4 * k + 4]
+            try:
+                norm = math.sqrt(w * w + x * x + y * y + z * z)  # nan/inf stay non-finite
+            except (OverflowError, ValueError):
+                norm = math.nan
+            if math.isfinite(norm) and abs(norm - 1.0) <= QUAT_TOLERANCE:
+                keep_ids.append(sid)
+                keep_q.append((w / norm, x / norm, y / norm, z / norm))
+        self.stats.damaged += len(ids) - len(keep_ids)
         self.stats.packets += 1
         self.stats.dropped += self._seq.update(seq)
-        return Packet(seq, self._time(t_us) / 1e6, ids[keep].astype(int), vals[keep] / norm[keep, None], host_time)
+        return Packet(seq, self._time(t_us) / 1e6, np.array(keep_ids, dtype=int),
+                      np.array(keep_q, dtype=float).reshape(-1, 4), host_time)
