@@ -112,3 +112,21 @@ def test_fuzz_single_byte_damage_never_accepted_wrong(seq, t_us, pos, mask):
     line[pos % len(line)] ^= mask
     for p in lp.LineDecoder().feed(bytes(line)):
         assert p.seq == seq and np.allclose(p.quats, q[p.sensors], atol=1e-5)
+
+
+def _with_checksum(body: bytes) -> bytes:
+    return b"$" + body + b"*%02X\r\n" % lp.nmea_checksum(body)
+
+
+def test_malformed_numbers_with_a_valid_checksum_are_damaged():
+    """Python's int()/float() accept '1_0' and padding; the protocol's numbers do not."""
+    q = "1.00000,0.00000,0.00000,0.00000"
+    lines = [_with_checksum(f"SPQ,1_0,100,0,{q}".encode()), _with_checksum(f"SPQ,11, 100,0,{q}".encode()),
+             _with_checksum(f"SPQ,12,100,0,1.0,0.0,0.0,nan".encode()), _with_checksum(f"SPQ,13,100,0,1e400,0,0,0".encode()),
+             _with_checksum(f"SPQ,14,100,0,{q}".encode())]
+    dec = lp.LineDecoder()
+    pkts = dec.feed(b"".join(lines))
+    assert [p.seq for p in pkts] == [12, 13, 14]          # the two bad sensors alone are dropped
+    assert [len(p.sensors) for p in pkts] == [0, 0, 1]
+    assert dec.stats.damaged == 4
+    np.testing.assert_allclose(pkts[-1].quats, [[1.0, 0, 0, 0]])
