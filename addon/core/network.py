@@ -174,8 +174,11 @@ class Model:
             self._variance(log_var[s:s + chunk], min(n, s + chunk) - s, out=var[s:s + chunk])
         return var
 
-    def stream(self, pelvis_relative: bool = False):
-        """A streaming estimator (:class:`.network_stream.NetworkStream`) with its own window state (live mode)."""
+    def stream(self, pelvis_relative: bool = False, variance: bool = True):
+        """A streaming estimator (:class:`.network_stream.NetworkStream`) with its own window state (live mode).
+
+        ``variance``: False when the caller's smoothing does not read the variance (saves its computation).
+        """
         from .network_stream import NetworkStream
 
-        return NetworkStream(self, pelvis_relative)
+        return NetworkStream(self, pelvis_relative, variance)

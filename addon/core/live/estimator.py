@@ -113,8 +113,7 @@ class NetworkEstimator:
         self.fps = float(model.fps)
         self.mode = mode
         self.strength = pipeline.default_strength(model, mode) if strength is None else float(strength)
-        self._net = model.stream()
-        self._net.variance = mode in VARIANCE_MODES
+        self._net = model.stream(variance=mode in VARIANCE_MODES)
         self._smooth = smoothing.make_stream(mode, self.strength, self.fps, model.filter_params)
         self._pelvis = rot.identity()
 
