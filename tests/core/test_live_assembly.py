@@ -201,7 +201,7 @@ class _FakeModel:
     def __init__(self):
         self.s = _FakeStream()
 
-    def stream(self, pelvis_relative=False):
+    def stream(self, pelvis_relative=False, variance=True):
         return self.s
 
 
