@@ -134,3 +134,19 @@ def test_arms_down_rest_pose_renamed_to_mixamo(tmp_path):
     assert t.meta["convention"] == "auto" and t.meta["dropped_first_frame"] == ref.meta["dropped_first_frame"]
     np.testing.assert_allclose(t.segment_quats, ref.segment_quats, atol=1e-9)
     np.testing.assert_allclose(t.offsets_m, ref.offsets_m, atol=1e-9)
+
+
+@pytest.mark.parametrize("leg, unit", [(0.85, "m"), (85.0, "cm"), (850.0, "mm"), (15.0, "cmu"), (33.0, "in"),
+                                       (8.5, "dm"), (200.0, "cm"), (0.4, "m"), (2000.0, "mm")])
+def test_units_guessed_from_the_leg_length(leg, unit):
+    from addon.core.readers.units import guess_units
+
+    k, text = guess_units(leg)
+    assert text.startswith(unit + " ") and 0.3 <= leg * k <= 2.5
+
+
+def test_units_that_cannot_be_guessed_say_so():
+    from addon.core.readers.units import guess_units
+
+    with pytest.raises(TakeError, match="pass units="):
+        guess_units(1e-6)

@@ -28,12 +28,29 @@ def parse_units(units) -> float:
     raise TakeError(f"unknown units {units!r} (expected metres per unit or one of {', '.join(NAMED_UNITS)})")
 
 
+#: Hip-to-ankle leg length of an adult (m), and a wider range for children and stylised characters.
+LEG_ADULT_M = (0.55, 1.2)
+LEG_WIDE_M = (0.3, 2.5)
+_UNITS = (("m", 1.0), ("dm", 0.1), ("cmu", CMU_UNIT_M), ("in", 0.0254), ("cm", 0.01), ("mm", 0.001))
+#: Outside the adult range, the common units are tried first.
+_WIDE_ORDER = ("cm", "m", "mm", "cmu", "in", "dm")
+
+
 def guess_units(leg_length: float) -> tuple[float, str]:
-    """Metres per unit from the hip-to-ankle length of a human leg (≈ 0.8 m)."""
-    for name, k in (("m", 1.0), ("dm", 0.1), ("cmu", CMU_UNIT_M), ("in", 0.0254), ("cm", 0.01), ("mm", 0.001)):
-        if 0.55 <= leg_length * k <= 1.2:
+    """Metres per unit from the hip-to-ankle length of a leg.
+
+    The unit that makes it an adult's leg (0.55–1.2 m: at most one unit does, they are ≥ 2.2× apart);
+    else the first of cm, m, mm, cmu, in, dm that makes it 0.3–2.5 m (a child, a stylised character).
+    """
+    for name, k in _UNITS:
+        if LEG_ADULT_M[0] <= leg_length * k <= LEG_ADULT_M[1]:
             return k, f"{name} (guessed from the leg length)"
-    raise TakeError(f"cannot guess the length units from a leg length of {leg_length:g} units; pass units=")
+    units = dict(_UNITS)
+    for name in _WIDE_ORDER:
+        if LEG_WIDE_M[0] <= leg_length * units[name] <= LEG_WIDE_M[1]:
+            return units[name], f"{name} (guessed from an unusual leg length: check the size)"
+    raise TakeError(f"cannot guess the length units from a leg length of {leg_length:g} units "
+                    f"(no unit makes it {LEG_WIDE_M[0]}–{LEG_WIDE_M[1]} m); pass units=")
 
 
 def resolve_units(explicit, from_mapping, from_convention, motion, table) -> tuple[float, str]:
