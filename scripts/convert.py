@@ -51,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bvh: also write <take>.bvh (a .blend is always written)")
     p.add_argument("--bone-names", metavar="FILE",
                    help="JSON/TOML MVN segment = BVH joint name (and optional units) for the BVH; implies --format bvh")
+    p.add_argument("--mapping", metavar="FILE",
+                   help="JSON/TOML joint mapping (MVN segment = joint) for BVH rigs neither known nor recognised by name")
+    p.add_argument("--units", metavar="U", help="source length units of BVH/AMC takes: m, cm, mm, in, cmu or metres "
+                                                "per unit (default: from the rig, else guessed from the leg length)")
     p.add_argument("--report", action="store_true", help="write report.json and report.csv")
     p.add_argument("--plots", action="store_true", help="write <take>_knee_error.png (paper Figure 2 style)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="convert N takes at a time (processes)")
@@ -94,6 +98,16 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
         jobs = batch.plan_jobs(args.inputs, batch.Options(out_dir=str(out)), args.reference)
     except (FileNotFoundError, ValueError) as exc:
         parser.error(str(exc))
+    if args.mapping and not Path(args.mapping).is_file():
+        parser.error(f"--mapping {args.mapping}: file not found (expected a JSON or TOML joint mapping)")
+    if args.units:
+        from addon.core.readers.units import parse_units
+        from addon.core.take import TakeError
+
+        try:
+            parse_units(args.units)
+        except TakeError as exc:
+            parser.error(f"--units: {exc}")
     model = Path(args.model) if args.model else None
     if model is not None and not model.is_file():
         parser.error(f"--model {model}: file not found (expected an .onnx file with its .json beside it)")
@@ -109,6 +123,7 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
         out_dir=str(out), model=str(model.resolve()) if model else None, mode=args.smoothing,
         strength=args.strength, fps=args.fps, bvh="bvh" in args.format or bool(args.bone_names), bone_names=names,
         bvh_units=bvh_units, plots=args.plots,
+        mapping=str(Path(args.mapping).resolve()) if args.mapping else None, units=args.units or None,
     )
     return args, options, [replace(j, options=options) for j in jobs]
 

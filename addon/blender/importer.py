@@ -39,6 +39,10 @@ class ImportOptions:
     height_m: float | None = None
     asf_path: str = ""
     reference_path: str = ""
+    #: a JSON/TOML joint mapping for BVH rigs neither known nor recognised by name ("" = none)
+    mapping_path: str = ""
+    #: source length units for BVH/AMC ("" = from the rig, else guessed)
+    units: str = ""
     use_take_reference: bool = True
     model_path: str = ""
     reuse: bpy.types.Object | None = None
@@ -95,8 +99,12 @@ def find_asf(amc: Path) -> Path | None:
     return subject if subject.is_file() else None
 
 
-def read(path: str | Path, asf: str | Path | None = None) -> Take:
-    """Read a take (any supported format); an ``.amc`` finds its ``.asf`` when none is given."""
+def read(path: str | Path, asf: str | Path | None = None, mapping: str | Path | None = None,
+         units: str | None = None) -> Take:
+    """Read a take (any supported format); an ``.amc`` finds its ``.asf`` when none is given.
+
+    ``mapping`` (a JSON/TOML joint-mapping file) and ``units`` apply to BVH and ASF/AMC takes.
+    """
     from ..core.readers import read_take
 
     path = Path(bpy.path.abspath(str(path)))
@@ -104,7 +112,8 @@ def read(path: str | Path, asf: str | Path | None = None) -> Take:
         asf = find_asf(path)
     elif asf:
         asf = Path(bpy.path.abspath(str(asf)))
-    return read_take(path, asf=asf or None)
+    mapping = Path(bpy.path.abspath(str(mapping))) if mapping else None
+    return read_take(path, asf=asf or None, mapping=mapping, units=units or None)
 
 
 def without_reference(take: Take) -> Take:
@@ -123,7 +132,7 @@ def estimate_for(path: str | Path, options: ImportOptions, progress=None):
     from ..core import pipeline
 
     step = progress or (lambda f: None)
-    take = read(path, options.asf_path)
+    take = read(path, options.asf_path, options.mapping_path, options.units)
     step(0.2)
     reference = None
     if options.reference_path:
@@ -252,6 +261,8 @@ def build(context, est, options: ImportOptions, source: str = "", progress=None)
             s.reference = ref
             s.source_path = str(source)
             s.asf_path = options.asf_path
+            s.mapping_path = options.mapping_path
+            s.units = options.units
             s.reference_path = options.reference_path
             s.use_take_reference = options.use_take_reference
             s.model_path = options.model_path
@@ -292,5 +303,6 @@ def options_from_object(obj: bpy.types.Object) -> ImportOptions:
     return ImportOptions(
         mode=s.smoothing_mode, strength=s.smoothing_strength, frame_start=s.frame_start,
         height_m=s.height_m or None, asf_path=s.asf_path, reference_path=s.reference_path,
+        mapping_path=s.mapping_path, units=s.units,
         use_take_reference=s.use_take_reference, model_path=s.model_path,
     )

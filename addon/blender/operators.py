@@ -64,6 +64,15 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
     )
     asf_path: StringProperty(name="Skeleton (.asf)", subtype="FILE_PATH",
                              description="ASF skeleton of an AMC take (default: the .asf beside it)")
+    mapping_path: StringProperty(
+        name="Joint mapping", subtype="FILE_PATH",
+        description="JSON/TOML file: MVN segment = BVH joint, for rigs that are neither known nor recognised by "
+                    "their joint names (optional)",
+    )
+    units: StringProperty(
+        name="Units", description="Source length units for BVH/AMC: m, cm, mm, in, cmu or metres per unit "
+                                  "(empty: from the rig, else guessed from the leg length)",
+    )
     target: EnumProperty(
         name="Armature",
         items=(("NEW", "New armature", "Create a new armature"),
@@ -92,6 +101,9 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
         col.prop(self, "use_take_reference")
         col.prop(self, "reference_path")
         col.prop(self, "asf_path")
+        col = layout.column(heading="Skeleton")
+        col.prop(self, "mapping_path")
+        col.prop(self, "units")
         layout.prop(self, "target")
 
     def invoke(self, context, event):
@@ -121,6 +133,7 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
             fps_mode=self.fps_mode, frame_start=self.frame_start,
             height_m=self.height_m if self.body == "HEIGHT" else None,
             asf_path=self.asf_path, reference_path=self.reference_path,
+            mapping_path=self.mapping_path, units=self.units,
             use_take_reference=self.use_take_reference, model_path=preferences.get(context).model_path,
             reuse=reuse,
         )

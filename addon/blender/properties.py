@@ -58,6 +58,9 @@ class SparsePoseObjectSettings(bpy.types.PropertyGroup):
                               description="The estimated armature this reference belongs to")
     source_path: StringProperty(name="Source", subtype="FILE_PATH", description="The imported take")
     asf_path: StringProperty(name="Skeleton", subtype="FILE_PATH", description="ASF skeleton of an AMC take")
+    mapping_path: StringProperty(name="Joint mapping", subtype="FILE_PATH",
+                                 description="JSON/TOML joint mapping the take was read with")
+    units: StringProperty(name="Units", description="Source length units the take was read with (empty: guessed)")
     reference_path: StringProperty(name="Reference file", subtype="FILE_PATH")
     use_take_reference: BoolProperty(name="Take's own reference", default=True)
     model_path: StringProperty(name="Model", subtype="FILE_PATH")

@@ -46,6 +46,9 @@ class Options:
     bone_names: dict[str, str] | None = None
     bvh_units: str | float = "cm"
     plots: bool = False
+    #: reading BVH/AMC sources: a JSON/TOML joint-mapping file, and the source length units ("" = guessed)
+    mapping: str | None = None
+    units: str | None = None
 
 
 @dataclass

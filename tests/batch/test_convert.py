@@ -166,6 +166,8 @@ def test_bad_arguments_in_process(tmp_path, capsys):
         ([str(tmp_path / "missing.csv"), "--out", str(out)], "missing.csv"),
         ([str(tmp_path / "t.bvh"), "--out", str(out), "--model", str(tmp_path / "m.onnx")], "m.onnx"),
         ([str(tmp_path / "t.bvh"), "--out", str(tmp_path / "t.bvh")], "not a folder"),
+        ([str(tmp_path / "t.bvh"), "--out", str(out), "--mapping", str(tmp_path / "map.json")], "--mapping"),
+        ([str(tmp_path / "t.bvh"), "--out", str(out), "--units", "furlong"], "--units"),
     ]
     for argv, needle in cases:
         with pytest.raises(SystemExit) as exc:

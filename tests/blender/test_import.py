@@ -297,3 +297,31 @@ def test_import_guessed_skeleton_mapping(scene, tmp_path, capfd):
     assert "LeftForeArm=mixamorig:LeftForeArm" in obj.sparsepose.skeleton_mapping
     assert "mapped from its joint names" in capfd.readouterr().out
     assert len(compat.channels(obj).fcurves) >= 23 * 4
+
+
+def test_import_with_a_mapping_file_and_units(scene, tmp_path):
+    """An opaque rig reads through the operator's mapping file and units; both are kept for re-reading."""
+    import json
+
+    from ..core.test_retarget import random_motion, skeleton, write
+    from addon.core.readers import skeleton_maps
+
+    J = skeleton("mb")
+    opaque = {jt.name: f"part{i:02d}" for i, jt in enumerate(J)}
+    for jt in J:
+        jt.name = opaque[jt.name]
+    path = write(tmp_path, "opaque.bvh", J, random_motion(skeleton("mb"), n=20))
+    table = skeleton_maps.CONVENTIONS["cgspeed_motionbuilder"]["map"]
+    mapping = {seg: (opaque[r] if isinstance(r, str) else {"rotation": opaque[r[0]], "origin": opaque[r[1]]})
+               for seg, r in table.items()}
+    (tmp_path / "opaque.json").write_text(json.dumps(mapping))
+    with pytest.raises(RuntimeError, match="unknown skeleton"):
+        bpy.ops.sparsepose.import_take(filepath=str(path))
+    obj = imported(path, mapping_path=str(tmp_path / "opaque.json"), units="cmu")
+    s = obj.sparsepose
+    assert Path(s.mapping_path).name == "opaque.json" and s.units == "cmu"
+    opts = importer.options_from_object(obj)
+    assert opts.mapping_path == s.mapping_path and opts.units == "cmu"
+    est = importer.estimate_for(s.source_path, opts)                  # what the cleanup loop re-reads
+    assert est.n_frames == state.get(obj).n_frames
+    assert est.offsets_m[body.INDEX["LeftLowerLeg"]][2] == pytest.approx(-7.5 * 0.0254 / 0.45, abs=1e-6)
