@@ -211,6 +211,14 @@ def warmup_frames(radius: float, start_error: float = 0.5, tol: float = 1e-11) -
 _COS_C = tuple((-1) ** n / (4.0**n * math.factorial(2 * n)) for n in range(8))
 _SINC_C = tuple((-1) ** n * 0.5 / (4.0**n * math.factorial(2 * n + 1)) for n in range(8))
 _POLY_MAX = tuple((m, 4.0 * (2.0**-54 * math.factorial(2 * m)) ** (1.0 / m)) for m in range(4, 9))
+#: The same for float32 arrays (omitted term below 2⁻²⁵): fewer terms.
+_POLY_MAX32 = tuple((m, 4.0 * (2.0**-25 * math.factorial(2 * m)) ** (1.0 / m)) for m in range(2, 9))
+#: A positive floor for divisors that stays positive in the array's own precision.
+_TINY32 = 1e-37
+
+
+def _tiny(a: np.ndarray) -> float:
+    return _TINY32 if a.dtype == np.float32 else _TINY
 
 
 def _horner(c: tuple, x: np.ndarray) -> np.ndarray:
@@ -233,7 +241,7 @@ def qexp_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
     a2 += y * y
     a2 += z * z
     top = float(a2.max(initial=0.0))
-    for m, lim in _POLY_MAX:
+    for m, lim in (_POLY_MAX32 if a2.dtype == np.float32 else _POLY_MAX):
         if top <= lim:
             c, k = _horner(_COS_C[:m], a2), _horner(_SINC_C[:m], a2)
             break
@@ -241,7 +249,7 @@ def qexp_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
         ang = np.sqrt(a2)
         h = 0.5 * ang
         k = np.sin(h)
-        k /= np.maximum(ang, _TINY)  # sin(h)/angle; 0/_TINY = 0 keeps the zero rotation exact
+        k /= np.maximum(ang, _tiny(ang))  # sin(h)/angle; 0/tiny = 0 keeps the zero rotation exact
         c = np.cos(h)
     return c, x * k, y * k, z * k
 
@@ -303,8 +311,17 @@ def qlog_c(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
     np.sqrt(s, out=s)
     k = np.arctan2(s, np.abs(w))
     k *= np.copysign(2.0, w)
-    k /= np.maximum(s, _TINY)
+    k /= np.maximum(s, _tiny(s))
     return x * k, y * k, z * k
+
+
+def qnormalize_c(q: tuple) -> tuple:
+    """Unit-norm copy of a component tuple: float32 recursions drift off the unit sphere (~1e-8 a step)."""
+    n = q[0] * q[0]
+    for c in q[1:]:
+        n += c * c
+    np.sqrt(n, out=n)
+    return tuple(c / n for c in q)
 
 
 def qdist_c(a: tuple, b: tuple) -> np.ndarray:
@@ -326,10 +343,10 @@ def vdist(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarray:
     return m
 
 
-def padded_components(a: np.ndarray, n_pad: int, fill: Sequence[float]) -> np.ndarray:
+def padded_components(a: np.ndarray, n_pad: int, fill: Sequence[float], dtype=np.float64) -> np.ndarray:
     """``[F, K, C]`` → contiguous components ``[C, n_pad, K]``, rows past F set to ``fill [C]``."""
     F = a.shape[0]
-    out = np.empty((a.shape[-1], n_pad) + a.shape[1:-1])
+    out = np.empty((a.shape[-1], n_pad) + a.shape[1:-1], dtype=dtype)
     out[:, :F] = np.moveaxis(a, -1, 0)
     if n_pad > F:
         out[:, F:] = np.asarray(fill, float).reshape((-1, 1) + (1,) * (a.ndim - 2))
@@ -367,7 +384,29 @@ _BLOCK_COST_RATIO = 40.0
 _MIN_BLOCKED_STEPS = 2048
 
 
-def plan_blocks(n: int, warmup: int, n_blocks: int | None = None) -> BlockPlan:
+@dataclass(frozen=True)
+class Precision:
+    """How the blocked nominal-state recursions of :func:`kalman_filter` and :func:`rts_smooth` run.
+
+    ``float64`` (the default) gives the sequential loop's numbers to ~1e-12. ``float32`` halves the
+    memory traffic and runs about twice as many blocks per numpy call; the blocks then agree to
+    float32 rounding, so the result is within ~1e-6 rad of ``float64`` (Blender keeps F-curves in
+    float32). The covariance and gain recursion stays float64 in both.
+    """
+
+    dtype: type
+    warmup_tol: float        # what a block's warm-up must shrink a guessed state's error to
+    check_tol: float         # how closely consecutive blocks must agree (else the block is re-run)
+    block_cost_ratio: float  # see plan_blocks
+
+
+PRECISIONS: dict[str, Precision] = {
+    "float64": Precision(np.float64, 1e-11, 1e-11, _BLOCK_COST_RATIO),
+    "float32": Precision(np.float32, 1e-6, 2e-5, 2.0 * _BLOCK_COST_RATIO),
+}
+
+
+def plan_blocks(n: int, warmup: int, n_blocks: int | None = None, cost_ratio: float = _BLOCK_COST_RATIO) -> BlockPlan:
     """A :class:`BlockPlan` for ``n`` steps whose recursion forgets a guessed state in ``warmup`` steps.
 
     The number of blocks minimises (steps) × (cost per step) ≈ ``(n/B + W)(c0 + c1·B)``:
@@ -380,7 +419,7 @@ def plan_blocks(n: int, warmup: int, n_blocks: int | None = None) -> BlockPlan:
         if n < _MIN_BLOCKED_STEPS or 4 * warmup > n:
             n_blocks = 1
         else:
-            n_blocks = int(round(math.sqrt(_BLOCK_COST_RATIO * n / warmup)))
+            n_blocks = int(round(math.sqrt(cost_ratio * n / warmup)))
             n_blocks = max(1, min(n_blocks, n // (2 * warmup)))
     n_blocks = max(1, int(n_blocks))
     if n_blocks == 1 or n <= warmup + n_blocks:
@@ -388,6 +427,14 @@ def plan_blocks(n: int, warmup: int, n_blocks: int | None = None) -> BlockPlan:
     length = -(-(n - warmup) // n_blocks)
     n_blocks = -(-(n - warmup) // length)
     return BlockPlan(n, n_blocks, length, warmup)
+
+
+def _precision(p) -> Precision:
+    """A :class:`Precision` from its name or dtype."""
+    key = p if isinstance(p, str) else np.dtype(p).name
+    if key not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {p!r}")
+    return PRECISIONS[key]
 
 
 def _take(state: State, sel) -> State:
@@ -721,6 +768,7 @@ def kalman_filter(
     valid: np.ndarray | None = None,
     n_blocks: int | None = None,
     store_pred: bool = True,
+    precision: str = "float64",
 ) -> KalmanResult:
     """Causal error-state Kalman filter over a take.
 
@@ -734,14 +782,17 @@ def kalman_filter(
         n_blocks: force the number of parallel blocks (1 = the plain sequential loop; for tests).
         store_pred: keep the predicted nominal states (``quats_pred``) for inspection; False saves
             memory and time (:func:`rts_smooth` recomputes the predictions from ``quats`` and ``omega``).
+        precision: ``"float64"`` or ``"float32"`` for the nominal-state recursion (:class:`Precision`);
+            :func:`rts_smooth` runs in the same precision and returns float64 in both.
 
     Frames before a segment's first measurement keep the prior (identity).
     """
-    return _kalman_filter(z, params, dt, q_scale, r_var_t, valid, n_blocks, store_pred)
+    return _kalman_filter(z, params, dt, q_scale, r_var_t, valid, n_blocks, store_pred, precision=precision)
 
 
 def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_blocks=None, store_pred=True,
-                   row0: np.ndarray | None = None, keep_scratch: bool = False) -> KalmanResult:
+                   row0: np.ndarray | None = None, keep_scratch: bool = False,
+                   precision: str = "float64") -> KalmanResult:
     """:func:`kalman_filter`; ``row0 [F, 4]``: the measurements of segment 0, replacing ``z[:, 0]``
     (the pipeline's pelvis sensor) without a full-size copy of ``z``."""
     z = np.asarray(z, dtype=float)
@@ -763,14 +814,19 @@ def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_block
         radius = closed_loop_radius(*steady_state_gains(r, qn[2]))
     else:
         radius = closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0))
-    plan = plan_blocks(F, warmup_frames(float(radius.max())), n_blocks)
+    pr = _precision(precision)
+    dt_ = pr.dtype
+    plan = plan_blocks(F, warmup_frames(float(radius.max()), tol=pr.warmup_tol), n_blocks, pr.block_cost_ratio)
     n_pad = plan.n_pad
-    yc = padded_components(zin, n_pad, _IDENTITY)
+    yc = padded_components(zin, n_pad, _IDENTITY, dt_)
     if row0 is not None:
         yc[:, :F, 0] = r0[:, 0].T
+    if dt_ != np.float64:
+        k0c, k1c = k0c.astype(dt_), k1c.astype(dt_)
     k0_ss, k1_ss = k0c[:, T - 1][:, None, :], k1c[:, T - 1][:, None, :]  # used once every row is ≥ T − 1
-    rows = np.empty((n_pad, K, 7))  # q̂ then v̂ (rad/frame) per frame: one scatter per step
-    outp = np.empty((n_pad, K, 4)) if store_pred else None
+    rows = np.empty((n_pad, K, 7), dtype=dt_)  # q̂ then v̂ (rad/frame) per frame: one scatter per step
+    renorm = dt_ != np.float64
+    outp = np.empty((n_pad, K, 4), dtype=dt_) if store_pred else None
 
     def step(s: State, idx: np.ndarray, wr) -> State:
         y = yc[:, wr] if type(wr) is slice else np.take(yc, idx, axis=1)
@@ -780,6 +836,8 @@ def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_block
             gi = np.minimum(idx, T - 1)
             g0, g1 = np.take(k0c, gi, axis=1), np.take(k1c, gi, axis=1)
         qn_, vn, qp = _kf_step(s[:4], s[4:], y, g0, g1)
+        if renorm:
+            qn_ = qnormalize_c(qn_)
         state = qn_ + vn
         rows[wr] = np.stack(state, axis=-1)
         if store_pred:
@@ -791,8 +849,8 @@ def _kalman_filter(z, params, dt, q_scale=1.0, r_var_t=None, valid=None, n_block
         zero = np.zeros_like(y[0])
         return (y[0], y[1], y[2], y[3], zero, zero, zero)
 
-    one, zero = np.ones((1, K)), np.zeros((1, K))
-    info = run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, _state_dist)
+    one, zero = np.ones((1, K), dtype=dt_), np.zeros((1, K), dtype=dt_)
+    info = run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, _state_dist, tol=pr.check_tol)
     signs = block_signs(plan, info["start"][:4], info["end"][:4])
     apply_block_signs(plan, signs, *((rows[..., :4], outp) if store_pred else (rows[..., :4],)), rows_first=True)
     stats = {k: info[k] for k in ("blocks", "warmup", "passes", "reruns")}
@@ -852,7 +910,13 @@ def rts_smooth(
         C = [np.ascontiguousarray(np.moveaxis(c, -1, 0)) for c in _rts_gains(result.P, result.P_pred)]
         C_ss = [c[:, T - 1][:, None, :] for c in C]
     k0, k1 = result.gains
-    plan = plan_blocks(F - 1, warmup_frames(float(closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0)).max())), n_blocks)
+    pr = _precision(rows.dtype)
+    if not full:
+        C = [c.astype(pr.dtype, copy=False) for c in C]
+        C_ss = [c.astype(pr.dtype, copy=False) for c in C_ss]
+    radius = float(closed_loop_radius(k0.mean(axis=0), k1.mean(axis=0)).max())
+    plan = plan_blocks(F - 1, warmup_frames(radius, tol=pr.warmup_tol), n_blocks, pr.block_cost_ratio)
+    renorm = pr.dtype != np.float64
     # written in place, frame t at row t; steps in the padding (t < 0) land in rows ≥ F (negative index)
     n_out = (plan.n_pad + 1) * K * 4
     scratch, result.scratch = result.scratch, None
@@ -868,7 +932,7 @@ def rts_smooth(
         np.maximum(t, 0, out=t)
         if full:
             cs = _rts_c(tuple(a.take(t, axis=0) for a in Pf), tuple(a.take(t + 1, axis=0) for a in Pp))
-            c00, c01, c10, c11 = (np.moveaxis(c, -1, 0) for c in cs)
+            c00, c01, c10, c11 = (np.moveaxis(c, -1, 0).astype(pr.dtype, copy=False) for c in cs)
         elif top - idx[-1] >= T - 1:
             c00, c01, c10, c11 = C_ss
         else:
@@ -881,6 +945,8 @@ def rts_smooth(
         dv = (s[4] - v[0], s[5] - v[1], s[6] - v[2])
         e = qexp_c(*(c00[i] * dth[i] + c01[i] * dv[i] for i in range(3)))
         qs = qmul_c(b, e)
+        if renorm:
+            qs = qnormalize_c(qs)
         out[top - idx] = np.stack(qs, axis=-1)
         return qs + tuple(v[i] + c10[i] * dth[i] + c11[i] * dv[i] for i in range(3))
 
@@ -889,5 +955,5 @@ def rts_smooth(
         return tuple(st)
 
     init = tuple(rows[F - 1, :, i][None].copy() for i in range(7))
-    run_blocked(plan, step, init, guess, _state_dist)
+    run_blocked(plan, step, init, guess, _state_dist, tol=pr.check_tol)
     return out[:F]

@@ -40,6 +40,11 @@ CAUSAL_MODES: tuple[str, ...] = ("none", "kalman", "kalman_conf", "ema", "one_eu
 KALMAN_MODES: tuple[str, ...] = ("kalman", "rts", "kalman_conf", "rts_conf")
 CONF_MODES: tuple[str, ...] = ("kalman_conf", "rts_conf")
 
+#: Takes at least this long (≈ 5.5 min at 60 Hz) run the Kalman/RTS nominal-state recursion in float32
+#: (:class:`.kalman.Precision`): within ~1e-6 rad of float64 and about twice as fast on an hour; shorter
+#: takes (most imports, the cleanup loop) keep float64's numbers, equal to the sequential loop's.
+FLOAT32_FROM_FRAMES = 20_000
+
 #: Placeholder defaults (method.md §1); the training script tunes them on validation data.
 DEFAULT_STRENGTH: dict[str, float] = {
     "none": 0.0, "kalman": 0.3, "rts": 0.7, "kalman_conf": 0.3, "rts_conf": 0.7, "ema": 0.3, "one_euro": 0.37,
@@ -308,9 +313,10 @@ def _smooth(rel_quats, mode, strength=None, fps=60.0, params=None, variance=None
             r_var_t = conf_r_var(params, var, ref)
         qs = strength_to_q_scale(s)
         rts = mode.startswith("rts")
+        precision = "float32" if F >= FLOAT32_FROM_FRAMES else "float64"
         res = kf._kalman_filter(q, params, 1.0 / fps, q_scale=qs, r_var_t=r_var_t, valid=v, store_pred=False, row0=row0,
-                                keep_scratch=rts)
-        return kf.rts_smooth(res) if rts else np.ascontiguousarray(res.quats)
+                                keep_scratch=rts, precision=precision)
+        return kf.rts_smooth(res) if rts else np.array(res.quats, dtype=np.float64)
     zin, ok = kf.sanitize(q, v)
     if mode == "ema":
         alpha = strength_to_ema_alpha(s, fps)

@@ -255,3 +255,41 @@ def test_benchmark_module_runs_and_its_loop_baseline_is_the_same_filter():
     assert base["max_diff"] < 1e-9
     lat = bench.bench_step_latency(p, FPS, n=50)
     assert set(lat) >= {"step_p50_ms", "step_p99_ms", "baseline_loop_step_p99_ms"}
+
+
+def _rot_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle between two quaternion arrays of either precision, normalised first (rad)."""
+    a, b = rot.normalize(np.asarray(a, float)), rot.normalize(np.asarray(b, float))
+    return np.linalg.norm(rot.log(rot.multiply(rot.conjugate(a), b)), axis=-1)
+
+
+def test_float32_recursion_stays_within_float32_rounding_of_float64():
+    F, K = 12000, 3
+    truth = _rotating(F, K, seed=11)
+    z = _noisy(truth, seed=12, flip=0.2)
+    p = _params(K, 50.0)
+    valid = np.ones((F, K), bool)
+    valid[4000:4100] = False  # a gap across a block: re-runs in float32 too
+    r64 = kf.kalman_filter(z, p, DT, valid=valid)
+    r32 = kf.kalman_filter(z, p, DT, valid=valid, precision="float32")
+    seq32 = kf.kalman_filter(z, p, DT, valid=valid, precision="float32", n_blocks=1)
+    assert r32.stats["blocks"] > r64.stats["blocks"] > 1 and r32.stats["warmup"] < r64.stats["warmup"]
+    assert r32.quats.dtype == np.float32
+    assert _rot_diff(r32.quats, r64.quats).max() < 1e-5 and _rot_diff(seq32.quats, r64.quats).max() < 1e-5
+    # no drift off the unit sphere over a long sequential float32 run
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(seq32.quats, float), axis=-1), 1.0, atol=1e-6)
+    s64, s32 = kf.rts_smooth(r64), kf.rts_smooth(r32)
+    assert s32.dtype == np.float64 and _rot_diff(s32, s64).max() < 1e-5
+    np.testing.assert_allclose(np.linalg.norm(s32, axis=-1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(r32.omega, r64.omega, atol=1e-3)  # rad/s
+
+
+def test_float32_identity_input_stays_finite():
+    """Zero rotations divide by a floor that must not underflow to 0 in float32."""
+    z = np.tile(rot.identity((1, 2)), (6000, 1, 1))
+    res = kf.kalman_filter(z, kf.FilterParams.default(2), DT, precision="float32")
+    out = kf.rts_smooth(res)
+    assert np.isfinite(np.asarray(res.quats)).all() and np.isfinite(out).all()
+    np.testing.assert_allclose(out, np.broadcast_to(rot.identity(), out.shape), atol=1e-6)
+    with pytest.raises(ValueError, match="precision"):
+        kf.kalman_filter(z, kf.FilterParams.default(2), DT, precision="float16")

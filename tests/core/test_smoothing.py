@@ -161,3 +161,20 @@ def test_output_is_unit_and_finite_for_any_input(seed, mode, strength, n, drop):
     out = sm.smooth(z, mode, strength, FPS, _params(), variance=var, valid=valid)
     assert out.shape == (n, K, 4)
     assert sm.smooth_result_is_unit(out)
+
+
+def test_long_takes_filter_in_float32_within_rounding(monkeypatch):
+    """At FLOAT32_FROM_FRAMES frames and more the Kalman modes run in float32, returning float64."""
+    smoothing = sm
+
+    rng = np.random.default_rng(5)
+    F, K = 5000, 4
+    z = rot.normalize(rot.exp(np.cumsum(rng.normal(scale=0.02, size=(F, K, 3)), axis=0)))
+    p = kf.FilterParams.default(K)
+    exact = {m: smoothing.smooth(z, m, 0.5, 60.0, p) for m in ("kalman", "rts")}
+    monkeypatch.setattr(smoothing, "FLOAT32_FROM_FRAMES", F)
+    for m, ref in exact.items():
+        fast = smoothing.smooth(z, m, 0.5, 60.0, p)
+        assert fast.dtype == np.float64 and fast.shape == ref.shape
+        ang = np.linalg.norm(rot.log(rot.multiply(rot.conjugate(ref), rot.normalize(fast))), axis=-1)
+        assert 0 < ang.max() < 1e-5, m  # float32, and within its rounding
