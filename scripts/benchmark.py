@@ -106,11 +106,14 @@ def bench_offline(model: Model) -> dict:
     kf_s = model.meta.get("smoothing_defaults", {}).get("kalman", 0.5)
     sm = smoothing_bench.bench_offline(net.rel_quats, model.filter_params, model.fps,
                                        q_scale=smoothing.strength_to_q_scale(rts_s), repeats=REPEATS)
+    sm64 = smoothing_bench.bench_offline(net.rel_quats, model.filter_params, model.fps, precision="float64",
+                                         q_scale=smoothing.strength_to_q_scale(rts_s), repeats=REPEATS)
     t_pipe = _best(lambda: estimate(recording, model, mode="rts"), REPEATS)
     t_scored = _best(lambda: estimate(take, model, mode="rts"), REPEATS)
     base = loop_pipeline_fps(model, take, kf_s)
     return {"frames": n, "source": origin, "network_fps": n / t_net, "kalman_fps": sm["kalman_fps"],
-            "rts_fps": sm["rts_fps"], "pipeline_fps": n / t_pipe, "baseline_loop_pipeline_fps": base,
+            "rts_fps": sm["rts_fps"], "smoothing_precision": sm["precision"],
+            "kalman_fps_float64": sm64["kalman_fps"], "rts_fps_float64": sm64["rts_fps"], "pipeline_fps": n / t_pipe, "baseline_loop_pipeline_fps": base,
             "pipeline_mode": "recording → network → Kalman + RTS → global poses",
             "pipeline_with_metrics_fps": n / t_scored, "pipeline_cold_first_run_fps": n / t_cold,
             "repeats": REPEATS,

@@ -64,33 +64,40 @@ def _best(fn, repeats: int) -> tuple[float, float]:
     return best
 
 
-def bench_offline(quats, params, fps: float = 60.0, q_scale: float = 0.3, repeats: int = 2) -> dict:
+def bench_offline(quats, params, fps: float = 60.0, q_scale: float = 0.3, repeats: int = 2,
+                  precision: str | None = None) -> dict:
     """Throughput (frames/s) of ``kalman_filter`` alone and of filter + ``rts_smooth``, best of ``repeats``.
 
-    A first untimed run warms the allocator (a fresh process pays page faults on first touch).
+    ``precision``: the recursion's (``kalman.Precision``); default: what ``smoothing`` picks for a take
+    this long (float32 from ``smoothing.FLOAT32_FROM_FRAMES`` frames). A first untimed run warms the
+    allocator (a fresh process pays page faults on first touch).
     """
     _path()
     from addon.core import kalman as kf
+    from addon.core import smoothing
 
     F = int(quats.shape[0])
     dt = 1.0 / fps
-    res = kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False)
+    if precision is None:
+        precision = "float32" if F >= smoothing.FLOAT32_FROM_FRAMES else "float64"
+    opts = dict(q_scale=q_scale, store_pred=False, precision=precision)
+    res = kf.kalman_filter(quats, params, dt, **opts)
     kf.rts_smooth(res)
-    t_kf = _best(lambda: kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False), repeats)
+    t_kf = _best(lambda: kf.kalman_filter(quats, params, dt, **opts), repeats)
     holder = {}
 
     def forward():
         holder.clear()  # free the previous result first: the same memory footprint as one run
-        holder["r"] = kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False)
+        holder["r"] = kf.kalman_filter(quats, params, dt, **opts)
 
     def both():
-        kf.rts_smooth(kf.kalman_filter(quats, params, dt, q_scale=q_scale, store_pred=False))
+        kf.rts_smooth(kf.kalman_filter(quats, params, dt, **opts))
 
     t_fw = _best(forward, repeats)
     t_bw = _best(lambda: kf.rts_smooth(holder["r"]), repeats)
     t_rts = _best(both, repeats)
     return {
-        "frames": F, "segments": int(quats.shape[1]), "q_scale": q_scale,
+        "frames": F, "segments": int(quats.shape[1]), "q_scale": q_scale, "precision": precision,
         "kalman_fps": F / t_kf[0], "rts_fps": F / t_rts[0],
         "kalman_fps_cpu": F / t_kf[1], "rts_fps_cpu": F / t_rts[1],
         "kalman_s": t_kf[0], "rts_s": t_rts[0], "forward_s": t_fw[0], "backward_s": t_bw[0],
