@@ -121,12 +121,12 @@ def _with_checksum(body: bytes) -> bytes:
 def test_malformed_numbers_with_a_valid_checksum_are_damaged():
     """Python's int()/float() accept '1_0' and padding; the protocol's numbers do not."""
     q = "1.00000,0.00000,0.00000,0.00000"
-    lines = [_with_checksum(f"SPQ,1_0,100,0,{q}".encode()), _with_checksum(f"SPQ,11, 100,0,{q}".encode()),
+    lines = [_with_checksum(f"SPQ,1_0,100,0,{q}".encode()), _with_checksum(f"SPQ,11, 100,0,{q}".encode()), _with_checksum(f"SPQ,11,\t100,0,{q}".encode()),
              _with_checksum(f"SPQ,12,100,0,1.0,0.0,0.0,nan".encode()), _with_checksum(f"SPQ,13,100,0,1e400,0,0,0".encode()),
              _with_checksum(f"SPQ,14,100,0,{q}".encode())]
     dec = lp.LineDecoder()
     pkts = dec.feed(b"".join(lines))
     assert [p.seq for p in pkts] == [12, 13, 14]          # the two bad sensors alone are dropped
     assert [len(p.sensors) for p in pkts] == [0, 0, 1]
-    assert dec.stats.damaged == 4
+    assert dec.stats.damaged == 5
     np.testing.assert_allclose(pkts[-1].quats, [[1.0, 0, 0, 0]])

@@ -103,7 +103,7 @@ class LineDecoder:
         if nmea_checksum(body) != want:
             self.stats.damaged += 1
             return None
-        if b"_" in body or b" " in body:  # int()/float() would accept "1_0" and padded numbers
+        if b"_" in body or b" " in body or b"\t" in body:  # int()/float() would accept "1_0" and padded numbers
             self.stats.damaged += 1
             return None
         return self._fields(body.split(b","), host_time)
