@@ -110,3 +110,33 @@ def test_real_mvnx_and_its_bvh(shared_data):
     assert np.delete(a, feet, axis=1).max() < 1.0
     assert np.median(a[:, feet]) < 15  # the retargeted feet use the default 20° foot pitch, MVN its own
     np.testing.assert_allclose(m.root_pos_m[1:], b.root_pos_m, atol=1e-4)
+
+
+def test_extra_segments_are_ignored_and_missing_ones_named(tmp_path):
+    """Props and finger segments may sit among the 23 (MVN with a prop or gloves): picked by label."""
+    rng = np.random.default_rng(4)
+    q = rot.normalize(rng.normal(size=(3, 23, 4)))
+    ref = read_take(write_mvnx(tmp_path / "plain.mvnx", q))
+    text = (tmp_path / "plain.mvnx").read_text()
+    # a prop segment after Head (index 6) and a finger segment at the end, with their own numbers
+    head_end = text.index('<segment label="RightShoulder"')
+    text = (text[:head_end] + '<segment label="Prop1" id="90"><points/></segment>' + text[head_end:])
+    text = text.replace("</segments>", '<segment label="LeftFirstMC" id="91"><points/></segment></segments>')
+    import re
+
+    def widen(m, per):
+        vals = m.group(2).split()
+        extra = ["0.5"] * per
+        vals = vals[:7 * per] + extra + vals[7 * per:] + extra  # after Head (the 7th segment) and at the end
+        return f"<{m.group(1)}>{' '.join(vals)}</{m.group(1)}>"
+
+    text = re.sub(r"<(orientation)>([^<]*)</orientation>", lambda m: widen(m, 4), text)
+    text = re.sub(r"<(position)>([^<]*)</position>", lambda m: widen(m, 3), text)
+    (tmp_path / "extra.mvnx").write_text(text)
+    t = read_take(tmp_path / "extra.mvnx")
+    np.testing.assert_allclose(t.segment_quats, ref.segment_quats, atol=1e-12)
+    np.testing.assert_allclose(t.offsets_m, ref.offsets_m, atol=1e-12)
+    np.testing.assert_allclose(t.root_pos_m, ref.root_pos_m, atol=1e-12)
+    (tmp_path / "nohead.mvnx").write_text(text.replace('<segment label="Head"', '<segment label="Skull"'))
+    with pytest.raises(TakeError, match="Head are missing"):
+        read_take(tmp_path / "nohead.mvnx")

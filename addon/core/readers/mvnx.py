@@ -1,7 +1,8 @@
 """Xsens MVNX (version 3/4 XML) reader.
 
-Per normal frame: ``orientation`` (23 × w, x, y, z, segment → global) and ``position``
-(23 × x, y, z, segment origins, metres); the Xsens global frame is X forward, Y left, Z up,
+Per normal frame: ``orientation`` (w, x, y, z per segment, segment → global) and ``position``
+(x, y, z per segment origin, metres). The 23 body segments are picked by label, so props and
+finger segments listed among them are skipped. The Xsens global frame is X forward, Y left, Z up,
 so the core frame (left +X, forward −Y) is a −90° turn about Z: ``q_core = R q R⁻¹``.
 MVN's segment frames are aligned with the global frame in its ``identity`` calibration pose,
 which is the MVN T-pose, so no further correction is needed; the ``tpose`` calibration frame
@@ -96,8 +97,13 @@ def read_mvnx(path: str | Path) -> Take:
         raise TakeError(f"subject frameRate must be positive, got {subject.get('frameRate')!r}", path)
     seg_el = _find(subject, "segments")
     labels = [s.get("label") for s in seg_el] if seg_el is not None else []
-    if labels != list(body.SEGMENTS):
-        raise TakeError(f"expected the 23 MVN segments in order, got {labels}", path)
+    missing = [s for s in body.SEGMENTS if s not in labels]
+    if missing:
+        raise TakeError(f"the MVN segments {', '.join(missing)} are missing (expected the 23 body segments; "
+                        f"the file has {labels})", path)
+    # props and finger segments may come with the body's 23: the body ones are picked by label
+    n_seg = len(labels)
+    sel = [labels.index(s) for s in body.SEGMENTS]
     points = {}
     for s in seg_el:
         pts = _find(s, "points")
@@ -143,8 +149,8 @@ def read_mvnx(path: str | Path) -> Take:
             out.append(el.text)
         return out
 
-    ori = _numbers(texts("orientation"), 4 * body.N_SEGMENTS, "orientation", path, idx).reshape(-1, body.N_SEGMENTS, 4)
-    pos = _numbers(texts("position"), 3 * body.N_SEGMENTS, "position", path, idx).reshape(-1, body.N_SEGMENTS, 3)
+    ori = _numbers(texts("orientation"), 4 * n_seg, "orientation", path, idx).reshape(-1, n_seg, 4)[:, sel]
+    pos = _numbers(texts("position"), 3 * n_seg, "position", path, idx).reshape(-1, n_seg, 3)[:, sel]
     from ..take import check_quats
 
     q = _to_core_q(check_quats(ori, str(path), "segment orientation"))
@@ -156,8 +162,8 @@ def read_mvnx(path: str | Path) -> Take:
             "segment_positions_m": rot.rotate(XSENS_TO_CORE, pos)}
     if "tpose" in calib:
         el = _find(calib["tpose"], "orientation")
-        tq = _numbers([el.text or ""], 4 * body.N_SEGMENTS, "orientation (tpose calibration frame)", path, [0])
-        tq = tq.reshape(body.N_SEGMENTS, 4)
+        tq = _numbers([el.text or ""], 4 * n_seg, "orientation (tpose calibration frame)", path, [0])
+        tq = tq.reshape(n_seg, 4)[sel]
         meta["tpose_max_deg"] = float(np.degrees(rot.angle_between(rot.normalize(tq), rot.identity())).max())
     sensor_quats = valid = None
     stexts = texts("sensorOrientation") if sensor_labels else None
