@@ -132,7 +132,7 @@ def _limb(tree: _Tree, roles: dict, side: str, mid: str, upper: tuple[str, ...],
 
     The first ``mid`` joint (nearest the root) with a joint of one of the ``upper`` roles above it;
     that upper joint is the *nearest* such one, so a helper above it (CMU's ``LHipJoint`` above the
-    thigh) is passed over. Then the ``below`` segments, each the nearest below the previous one
+    thigh) is passed over, and of a bone split in two of the same role the top part is taken. Then the ``below`` segments, each the nearest below the previous one
     (foot, then toe), and the ``top`` segment (the clavicle: roles ``top``) nearest above the upper one.
     """
     def cands(*rs: str) -> list[int]:
@@ -142,6 +142,9 @@ def _limb(tree: _Tree, roles: dict, side: str, mid: str, upper: tuple[str, ...],
         up = _nearest_above(tree, m, set(cands(*upper)))
         if up is None:
             continue
+        same = set(roles.get((side, role_of(roles, side, up)), []))
+        while tree.parents[up] in same:  # a split bone (Rigify's upper_arm.L → upper_arm.L.001): its top part
+            up = tree.parents[up]
         chain = {upper[0]: up, mid: m}
         anchor = m
         for seg in below:
@@ -155,6 +158,11 @@ def _limb(tree: _Tree, roles: dict, side: str, mid: str, upper: tuple[str, ...],
                 chain[top[0]] = j
         return chain
     return None
+
+
+def role_of(roles: dict, side: str, j: int) -> str | None:
+    """The role joint ``j`` was classified with on ``side``."""
+    return next((r for (sd, r), js in roles.items() if sd == side and j in js), None)
 
 
 def _leg(tree: _Tree, roles: dict, side: str) -> dict[str, int] | None:
