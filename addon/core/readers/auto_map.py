@@ -142,7 +142,7 @@ def _limb(tree: _Tree, roles: dict, side: str, mid: str, upper: tuple[str, ...],
         up = _nearest_above(tree, m, set(cands(*upper)))
         if up is None:
             continue
-        same = set(roles.get((side, role_of(roles, side, up)), []))
+        same = set(roles.get((side, _role_of(roles, side, up)), []))
         while tree.parents[up] in same:  # a split bone (Rigify's upper_arm.L → upper_arm.L.001): its top part
             up = tree.parents[up]
         chain = {upper[0]: up, mid: m}
@@ -160,7 +160,7 @@ def _limb(tree: _Tree, roles: dict, side: str, mid: str, upper: tuple[str, ...],
     return None
 
 
-def role_of(roles: dict, side: str, j: int) -> str | None:
+def _role_of(roles: dict, side: str, j: int) -> str | None:
     """The role joint ``j`` was classified with on ``side``."""
     return next((r for (sd, r), js in roles.items() if sd == side and j in js), None)
 
