@@ -156,24 +156,18 @@ def test_split_bones_map_to_their_top_part():
     """Rigify deform bones: upper arm and thigh split in two (``.L`` and ``.L.001``): the segment starts at the top."""
     names, parents = ["DEF-spine"], [-1]
 
-    def add(name, parent):
-        names.append(name)
-        parents.append(names.index(parent))
+    def chain(parent: str, *bones: str) -> None:
+        """Each bone the child of the one before it, the first a child of ``parent``."""
+        for bone in bones:
+            names.append(bone)
+            parents.append(names.index(parent))
+            parent = bone
 
+    chain("DEF-spine", "DEF-spine.001", "DEF-spine.003")
     for s in ("L", "R"):
-        add(f"DEF-thigh.{s}", "DEF-spine")
-        add(f"DEF-thigh.{s}.001", f"DEF-thigh.{s}")
-        add(f"DEF-shin.{s}", f"DEF-thigh.{s}.001")
-        add(f"DEF-shin.{s}.001", f"DEF-shin.{s}")
-        add(f"DEF-foot.{s}", f"DEF-shin.{s}.001")
-    add("DEF-spine.001", "DEF-spine")
-    add("DEF-spine.003", "DEF-spine.001")
-    for s in ("L", "R"):
-        add(f"DEF-shoulder.{s}", "DEF-spine.003")
-        add(f"DEF-upper_arm.{s}", f"DEF-shoulder.{s}")
-        add(f"DEF-upper_arm.{s}.001", f"DEF-upper_arm.{s}")
-        add(f"DEF-forearm.{s}", f"DEF-upper_arm.{s}.001")
-        add(f"DEF-hand.{s}", f"DEF-forearm.{s}")
+        chain("DEF-spine", f"DEF-thigh.{s}", f"DEF-thigh.{s}.001", f"DEF-shin.{s}", f"DEF-shin.{s}.001", f"DEF-foot.{s}")
+        chain("DEF-spine.003", f"DEF-shoulder.{s}", f"DEF-upper_arm.{s}", f"DEF-upper_arm.{s}.001",
+              f"DEF-forearm.{s}", f"DEF-hand.{s}")
     g = auto_map.guess_mapping(names, parents)
     assert g["LeftUpperLeg"] == "DEF-thigh.L" and g["LeftLowerLeg"] == "DEF-shin.L" and g["LeftFoot"] == "DEF-foot.L"
     assert g["RightUpperArm"] == "DEF-upper_arm.R" and g["RightShoulder"] == "DEF-shoulder.R"
