@@ -67,6 +67,8 @@ class ImportResult:
         meta = self.estimate.take.meta or {}
         if meta.get("convention") == "auto":  # say so: the user should check the limbs landed right
             guessed = "; skeleton mapped from its joint names (check the limbs; the panel shows the mapping)"
+            if meta.get("auto_mapping_note"):
+                guessed += "; " + meta["auto_mapping_note"]
         return (f"Imported {self.obj.name}: {self.frames} frames, {self.duration_s:.1f} s at "
                 f"{self.fps:g} fps, {self.estimate.mode} smoothing, {err}{guessed}")
 
@@ -75,7 +77,8 @@ def skeleton_mapping_text(meta: dict | None) -> str:
     """What the reader did with the source skeleton: its convention, or the guessed joint-by-joint mapping."""
     meta = meta or {}
     if meta.get("convention") == "auto":
-        return "guessed from joint names: " + meta.get("auto_mapping", "")
+        note = f" ({meta['auto_mapping_note']})" if meta.get("auto_mapping_note") else ""
+        return "guessed from joint names" + note + ": " + meta.get("auto_mapping", "")
     return meta.get("convention_label", meta.get("format", ""))
 
 

@@ -19,6 +19,9 @@ from .test_retarget import random_motion, skeleton, write
     ("LeftToe_End", "Left", None), ("ball_l", "Left", "Toe"), ("calf_r", "Right", "LowerLeg"),
     ("lradius", "Left", "ForeArm"), ("leftleg", "Left", "LowerLeg"), ("HeadTop_End", None, None),
     ("RightCollar", "Right", "Shoulder"), ("R_Elbow", "Right", "ForeArm"), ("Bip01 L Toe0", "Left", "Toe"),
+    ("mHipLeft", "Left", "UpperLeg"), ("mKneeRight", "Right", "LowerLeg"), ("mShoulderLeft", "Left", "ShoulderOrUpperArm"),
+    ("mPelvis", None, "Pelvis"), ("DEF-spine.004", None, "Spine"), ("Shoulder_L", "Left", "ShoulderOrUpperArm"),
+    ("LowerArm_R", "Right", "ForeArm"), ("Toes_L", "Left", "Toe"),
 ])
 def test_classify_names(name, side, role):
     assert auto_map.classify(name) == (side, role)
@@ -163,7 +166,7 @@ def test_split_bones_map_to_their_top_part():
             parents.append(names.index(parent))
             parent = bone
 
-    chain("DEF-spine", "DEF-spine.001", "DEF-spine.003")
+    chain("DEF-spine", "DEF-spine.001", "DEF-spine.003", "DEF-spine.004", "DEF-spine.005", "DEF-spine.006")
     for s in ("L", "R"):
         chain("DEF-spine", f"DEF-thigh.{s}", f"DEF-thigh.{s}.001", f"DEF-shin.{s}", f"DEF-shin.{s}.001", f"DEF-foot.{s}")
         chain("DEF-spine.003", f"DEF-shoulder.{s}", f"DEF-upper_arm.{s}", f"DEF-upper_arm.{s}.001",
@@ -172,3 +175,39 @@ def test_split_bones_map_to_their_top_part():
     assert g["LeftUpperLeg"] == "DEF-thigh.L" and g["LeftLowerLeg"] == "DEF-shin.L" and g["LeftFoot"] == "DEF-foot.L"
     assert g["RightUpperArm"] == "DEF-upper_arm.R" and g["RightShoulder"] == "DEF-shoulder.R"
     assert g["RightForeArm"] == "DEF-forearm.R" and g["Pelvis"] == "DEF-spine" and g["T8"] == "DEF-spine.003"
+    # no joint named neck or head: the spine going on above the chest is the neck, its top the head
+    assert g["Head"] == "DEF-spine.006" and g["Neck"] == ("DEF-spine.005", "DEF-spine.004")
+
+
+def test_second_life_rig():
+    """Second Life's avatar BVH: ``m`` prefix, side last, "Shoulder" the upper arm below a "Collar"."""
+    names = ["mPelvis", "mTorso", "mChest", "mNeck", "mHead"]
+    parents = [-1, 0, 1, 2, 3]
+    for s in ("Left", "Right"):
+        base = len(names)
+        names += [f"mCollar{s}", f"mShoulder{s}", f"mElbow{s}", f"mWrist{s}", f"mHip{s}", f"mKnee{s}",
+                  f"mAnkle{s}", f"mFoot{s}", f"mToe{s}"]
+        parents += [2, base, base + 1, base + 2, 0, base + 4, base + 5, base + 6, base + 7]
+    g = auto_map.guess_mapping(names, parents)
+    assert g["Pelvis"] == "mPelvis" and g["L5"] == "mTorso" and g["T8"] == "mChest" and g["Head"] == "mHead"
+    assert g["LeftShoulder"] == "mCollarLeft" and g["LeftUpperArm"] == "mShoulderLeft" and g["LeftForeArm"] == "mElbowLeft"
+    assert g["RightUpperLeg"] == "mHipRight" and g["RightFoot"] == "mAnkleRight" and g["RightToe"] == "mToeRight"
+
+
+def test_rig_named_from_the_viewers_side_is_swapped(tmp_path):
+    """Left and Right exchanged in every name (the rig named as seen from the front): the feet would point
+    backwards, so the reader swaps the sides back and says so; the take reads as the correctly named rig."""
+    data = random_motion(skeleton("mb"), spine=True)
+    J = skeleton("mb")
+    for jt in J:
+        jt.name = STYLES["mixamo"](jt.name)
+    good = B.read_bvh(write(tmp_path, "good.bvh", J, data), units="cmu")
+    assert "auto_mapping_note" not in good.meta
+    for jt in J:
+        jt.name = jt.name.replace("Left", "@").replace("Right", "Left").replace("@", "Right")
+        jt.name = {"LHipJoint": "RHipJoint", "RHipJoint": "LHipJoint"}.get(jt.name, jt.name)
+    t = B.read_bvh(write(tmp_path, "mirrored_names.bvh", J, data), units="cmu")
+    assert "swapped" in t.meta["auto_mapping_note"]
+    assert "LeftUpperLeg=mixamorig:RightUpLeg" in t.meta["auto_mapping"]
+    np.testing.assert_allclose(t.segment_quats, good.segment_quats, atol=1e-9)
+    np.testing.assert_allclose(t.offsets_m, good.offsets_m, atol=1e-9)

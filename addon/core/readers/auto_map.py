@@ -13,7 +13,12 @@ the rest is looked up in :data:`ROLE_WORDS`. Names alone do not decide: the hier
 * The pelvis is the lowest common ancestor of the two upper legs; the chest is where the arms and the
   head meet (moved below any neck joint); the spine joints are the path between them, spread over
   L5, L3, T12 and T8 as the known conventions do (three joints → L5, T12, T8; the chest is T8).
-* The neck segment turns with the neck joint nearest the head and starts at the lowest one.
+* The neck segment turns with the neck joint nearest the head and starts at the lowest one. A rig
+  with no joint named head or neck (Rigify's ``spine.004`` … ``spine.006``) has its spine go on above
+  the chest: the top of that chain is the head, the joints between are the neck.
+* Sides come from the names, so a rig named from the viewer's side (or a mirrored recording) would
+  read as a body facing backwards with its feet pointing back: :func:`sides_mirrored` checks the
+  rest pose's toes against the front the names imply, and the reader then swaps the sides.
 
 Joints the words do not cover (twist, roll, fingers, props, end effectors) are ignored; they move with
 their parent. A guess is returned only when every required segment is found on both sides and the
@@ -24,6 +29,8 @@ from __future__ import annotations
 
 import re
 from typing import Sequence
+
+import numpy as np
 
 from . import skeleton_maps as maps
 
@@ -42,13 +49,15 @@ ROLE_WORDS: dict[str, str] = {
     **dict.fromkeys(("neck", "lowerneck", "upperneck"), "Neck"),
     "head": "Head",
     **dict.fromkeys(("hips", "pelvis"), "Pelvis"),
+    "spine": "Spine",
 }
 #: Sided words whose meaning depends on the side being present ("LeftHip" is a thigh; "Hip" the pelvis).
 SIDED_ONLY: dict[str, str] = {"hip": "UpperLeg"}
 UNSIDED_ONLY: dict[str, str] = {"hip": "Pelvis"}
 #: Words that carry no meaning of their own (rig and exporter prefixes).
 NOISE_WORDS = frozenset(("mixamorig", "bip", "biped", "def", "org", "mch", "cc", "base", "jnt", "bn", "b", "j", "sk",
-                         "bone", "rig", "character"))
+                         "bone", "rig", "character", "ctrl", "m"))  # "m": Second Life's mPelvis, mHipLeft, ...
+_UNSIDED_ROLES = ("Neck", "Head", "Pelvis", "Spine")
 _SIDES = {"left": "Left", "l": "Left", "right": "Right", "r": "Right"}
 
 
@@ -201,7 +210,7 @@ def guess_mapping(names: Sequence[str], parents: Sequence[int]) -> dict[str, map
     for j, name in enumerate(names):
         side, role = classify(name)
         if role is not None:
-            roles.setdefault((side if role not in ("Neck", "Head", "Pelvis") else None, role), []).append(j)
+            roles.setdefault((side if role not in _UNSIDED_ROLES else None, role), []).append(j)
     legs = {s: _leg(tree, roles, s) for s in ("Left", "Right")}
     arms = {s: _arm(tree, roles, s) for s in ("Left", "Right")}
     if not all(legs.values()) or not all(arms.values()):
@@ -221,6 +230,10 @@ def guess_mapping(names: Sequence[str], parents: Sequence[int]) -> dict[str, map
         return None
     while chest in necks and chest != pelvis:  # arms hanging off a neck joint: the chest is below it
         chest = tree.parents[chest]
+    if head is None:  # Rigify: the spine goes on above the chest as neck and head
+        above = sorted((j for j in roles.get((None, "Spine"), []) if tree.is_below(j, chest)), key=tree.depth)
+        if above and all(tree.parents[b] == a for a, b in zip([chest] + above[:-1], above)):
+            head, necks = above[-1], set(above[:-1])
     if head is not None:
         out["Head"] = head
         neck_line = [j for j in tree.path(chest, head) if j in necks]
@@ -232,6 +245,59 @@ def guess_mapping(names: Sequence[str], parents: Sequence[int]) -> dict[str, map
     if len(used) != len(set(used)):
         return None
     return {seg: (names[v] if isinstance(v, int) else (names[v[0]], names[v[1]])) for seg, v in out.items()}
+
+
+def sides_mirrored(mapping: dict[str, maps.JointRef], names: Sequence[str], rest_pos: np.ndarray,
+                   end_sites: dict[int, np.ndarray] | None = None) -> bool:
+    """True when the rest pose's feet point backwards for the front the left/right names imply.
+
+    The front is ``left × up`` (left: named left hip − right hip; up: pelvis → head or chest). A foot's
+    direction is foot → toe (or the foot's End Site), horizontal part only; feet pointing down or
+    sideways decide nothing. Both feet must point clearly (> 60°) backwards.
+    """
+    def pos(seg: str) -> np.ndarray | None:
+        ref = mapping.get(seg)
+        if ref is None:
+            return None
+        return rest_pos[list(names).index(ref if isinstance(ref, str) else ref[1])]
+
+    top = next((p for p in (pos(s) for s in ("Head", "Neck", "T8", "T12", "L5")) if p is not None), None)
+    if top is None:
+        return False
+    up = top - pos("Pelvis")
+    up /= max(np.linalg.norm(up), 1e-12)
+    left = pos("LeftUpperLeg") - pos("RightUpperLeg")
+    front = np.cross(left - np.dot(left, up) * up, up)
+    if np.linalg.norm(front) < 1e-9:
+        return False
+    front /= np.linalg.norm(front)
+    votes = []
+    for side in ("Left", "Right"):
+        foot = pos(side + "Foot")
+        if foot is None:
+            continue
+        tip = pos(side + "Toe")
+        if tip is None and end_sites is not None:
+            tip = end_sites.get(list(names).index(mapping[side + "Foot"]))
+        if tip is None:
+            continue
+        d = tip - foot
+        d = d - np.dot(d, up) * up
+        if np.linalg.norm(d) < 0.3 * np.linalg.norm(tip - foot) or np.linalg.norm(d) < 1e-9:
+            continue
+        votes.append(float(np.dot(d, front) / np.linalg.norm(d)))
+    return len(votes) == 2 and max(votes) < -0.5
+
+
+def swap_sides(mapping: dict[str, maps.JointRef]) -> dict[str, maps.JointRef]:
+    """The mapping with every Left and Right segment exchanged."""
+    def other(seg: str) -> str:
+        if seg.startswith("Left"):
+            return "Right" + seg[4:]
+        if seg.startswith("Right"):
+            return "Left" + seg[5:]
+        return seg
+    return {other(seg): ref for seg, ref in mapping.items()}
 
 
 def describe(mapping: dict[str, maps.JointRef]) -> str:

@@ -291,6 +291,9 @@ def read_bvh(path: str | Path, *, mapping=None, units=None) -> Take:
     bvh = parse_bvh(path)
     conv_key, table = resolve_mapping([j.name for j in bvh.joints], mapping, path, [j.parent for j in bvh.joints])
     motion = bvh_motion(bvh, maps.joints_of({k: v for k, v in table.items() if not k.startswith("__")}))
+    mirrored = conv_key == "auto" and auto_map.sides_mirrored(table, motion.names, motion.rest_pos, motion.end_sites)
+    if mirrored:
+        table = auto_map.swap_sides(table)
     conv = maps.CONVENTIONS.get(conv_key, AUTO_CONVENTION if conv_key == "auto" else {})
     drop = conv.get("drop_first_frame", False)
     rj = [motion.index(r if isinstance(r, str) else r[0]) for k, r in table.items() if not k.startswith("__")]
@@ -308,6 +311,9 @@ def read_bvh(path: str | Path, *, mapping=None, units=None) -> Take:
     }
     if conv_key == "auto":
         meta["auto_mapping"] = auto_map.describe(table)
+        if mirrored:
+            meta["auto_mapping_note"] = ("left/right swapped: the joint names' sides put the feet pointing "
+                                         "backwards (named from the viewer's side, or a mirrored recording)")
     take = retarget(motion, table, units_m=units_m, fps=1.0 / bvh.frame_time, name=path.stem, source=str(path),
                     meta=meta)
     return take.validate()
