@@ -587,6 +587,15 @@ def _cov_dist(a: State, b: State) -> np.ndarray:
 
 
 _MAX_TRANSIENT = 4096
+#: Relative change of every covariance in one step below which the recursion counts as settled. Not
+#: 1e-15: with some strengths a few axes end in a last-bit 2-cycle (≈1.3e-15 relative) rather than on
+#: a fixed point, and a tighter test would never stop (outputs then differ by ≲ 1e-14 relative).
+STEADY_RTOL = 1e-14
+
+
+def covariance_settled(new: tuple, old: tuple, rtol: float = STEADY_RTOL) -> bool:
+    """True when every array of ``new`` is within ``rtol`` (relative) of the same one in ``old``."""
+    return all(np.all(np.abs(a - b) <= rtol * np.abs(b)) for a, b in zip(new, old))
 
 
 def covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: int):
@@ -611,7 +620,7 @@ def _covariances(r: np.ndarray, g: np.ndarray | None, qn: tuple, dt: float, n: i
         for t in range(min(n, _MAX_TRANSIENT)):
             out = _cov_step(p00, p01, p11, q00, q01, q11, r, 1.0)
             rows.append(out)
-            if t > 0 and all(np.all(np.abs(a - b) <= 1e-15 * np.abs(b)) for a, b in zip(out[:6], rows[-2][:6])):
+            if t > 0 and covariance_settled(out[3:6], rows[-2][3:6]):
                 break
             p00, p01, p11 = out[3:6]
         if len(rows) < n and len(rows) == _MAX_TRANSIENT:  # too slow to settle: the full-length recursion

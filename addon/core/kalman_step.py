@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from .kalman import _TINY, FilterParams, _prepare_r, initial_covariance, process_noise
+from .kalman import STEADY_RTOL, _TINY, FilterParams, _prepare_r, covariance_settled, initial_covariance, process_noise
 
 # Ufuncs called directly with their output array: on these tiny arrays the per-call overhead is
 # the cost, and a same-shape contiguous operation is ~3x cheaper than a broadcast or strided one,
@@ -88,14 +88,14 @@ class KalmanStep:
     The covariance recursion does not depend on the data: with every segment measured and the
     stored ``R`` it converges to its steady state, after which the gains are constant. Its
     transient after a reset is therefore computed once, at construction, and looked up; once one
-    step leaves the covariances unchanged (to 1e-15 relative: a few axes end in a last-bit cycle
-    rather than on a fixed point, so outputs move by ≲ 2e-15) the last gains are reused. A missing
+    step leaves the covariances unchanged (to :data:`~.kalman.STEADY_RTOL` relative: a few axes end
+    in a last-bit cycle rather than on a fixed point) the last gains are reused. A missing
     measurement or a per-sample ``r_var`` puts the filter back on the recursion, every step,
     until it is steady again.
     """
 
     #: Relative change of every covariance below which the recursion counts as converged.
-    STEADY_RTOL = 1e-15
+    STEADY_RTOL = STEADY_RTOL
     #: Steps of the recursion precomputed after a reset (it converges in ~130 with the shipped model).
     MAX_TRANSIENT = 1000
 
@@ -225,7 +225,7 @@ class KalmanStep:
         a += 1.0 - g
         new = (a * pp00, a * pp01, pp11 - k1 * pp01)
         gains = np.concatenate((k0, k1), axis=1)
-        steady = steady_candidate and all(np.all(np.abs(n - o) <= self.STEADY_RTOL * np.abs(o)) for n, o in zip(new, self._P))
+        steady = steady_candidate and covariance_settled(new, self._P, self.STEADY_RTOL)
         self._gains = gains if steady else None
         self._P = new
         return gains

@@ -60,6 +60,24 @@ def test_steady_state_gains_match_the_riccati_fixed_point():
             np.testing.assert_allclose(a[-1], b, rtol=1e-9)
 
 
+def test_shipped_models_reach_the_steady_state_at_every_strength():
+    """With the shipped R and Q the covariance recursion settles within a few hundred frames at every
+    strength, so long takes use the constant steady-state gains. (Before the tolerance took the
+    last-bit 2-cycle into account, strengths 0.3–0.5 never "settled": the transient ran to 4096
+    steps and the whole take then ran the full-length recursion.)"""
+    from addon.core import smoothing
+    from addon.core.network import MODELS_DIR, Model
+
+    for name in ("default", "paper"):
+        p = Model.load(MODELS_DIR / f"{name}.onnx").filter_params
+        K = np.asarray(p.r_var).shape[0]
+        for strength in np.linspace(0.0, 1.0, 11):
+            qn = tuple(np.broadcast_to(a, (K, 3)) for a in kf.process_noise(p, DT, smoothing.strength_to_q_scale(strength)))
+            k0 = kf.covariances(kf._prepare_r(p, K, 1, None), None, qn, DT, 20_000)[2]
+            assert k0.shape[0] < 1000, (name, strength)
+            np.testing.assert_allclose(k0[-1], kf.steady_state_gains(p.r_var, qn[2])[0], rtol=1e-9)
+
+
 def test_noise_reduction_ratio_matches_the_lyapunov_solution():
     for a, b in ((0.15, 0.012), (0.4, 0.1), (0.8, 0.5)):
         A = np.array([[1 - a, 1 - a], [-b, 1 - b]])  # closed loop (I − KH)F
