@@ -211,3 +211,24 @@ def test_xsens_mvn_bvh(shared_data):
     assert np.degrees(rot.angle_between(t0.segment_quats[0], rot.identity())).max() < 15
     err = _source_error(t.source, t)
     assert max(err.values()) < 1e-3  # four spine joints: nothing interpolated
+
+
+def test_root_without_position_channels_stands_on_the_floor(tmp_path):
+    """Some exporters write rotations only: no root motion in the file, so the take has none (not the
+    rest offset's pelvis at the floor) and the pipeline shows the body standing with its soles at z = 0."""
+    from addon.core.network import Model
+    from addon.core.pipeline import estimate, standing_root
+
+    from .test_retarget import R3, random_motion
+
+    J = skeleton("mb")
+    data = random_motion(J)
+    moving = B.read_bvh(write(tmp_path, "moving.bvh", J, data))
+    assert moving.root_pos_m is not None and "root_motion" not in moving.meta
+    J[0].channels = list(R3)
+    t = B.read_bvh(write(tmp_path, "rot_only.bvh", J, data[:, 3:]))
+    assert t.root_pos_m is None and "no position channels" in t.meta["root_motion"]
+    np.testing.assert_allclose(t.segment_quats, moving.segment_quats, atol=1e-12)
+    est = estimate(t, Model.load(), mode="none")
+    np.testing.assert_allclose(est.root_pos_m, np.tile(standing_root(t.offsets_m), (est.n_frames, 1)))
+    assert est.root_pos_m[0, 2] > 0.5 and est.knee_error is not None

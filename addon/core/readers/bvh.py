@@ -316,7 +316,23 @@ def read_bvh(path: str | Path, *, mapping=None, units=None) -> Take:
                                          "backwards (named from the viewer's side, or a mirrored recording)")
     take = retarget(motion, table, units_m=units_m, fps=1.0 / bvh.frame_time, name=path.stem, source=str(path),
                     meta=meta)
+    pelvis = table["Pelvis"]
+    if not _pelvis_translates(bvh, pelvis if isinstance(pelvis, str) else pelvis[1]):
+        # no position channel from the root to the pelvis: the file has no root motion, so the body
+        # stands on the floor (the pipeline's standing height) instead of hanging at the rest offset
+        take.root_pos_m = None
+        take.meta["root_motion"] = "none in the file (no position channels): shown standing on the floor"
     return take.validate()
+
+
+def _pelvis_translates(bvh: BvhFile, pelvis: str) -> bool:
+    """True when a joint from the root down to ``pelvis`` has position channels."""
+    j = next(i for i, jt in enumerate(bvh.joints) if jt.name == pelvis)
+    while j >= 0:
+        if any(c.endswith("position") for c in bvh.joints[j].channels):
+            return True
+        j = bvh.joints[j].parent
+    return False
 
 
 def resolve_mapping(names: list[str], mapping, path, parents: list[int] | None = None) -> tuple[str, dict]:
