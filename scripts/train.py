@@ -36,10 +36,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="model path (default addon/models/<config>.onnx)")
     p.add_argument("--data", type=Path, default=None, help="data folder (default $SPARSEPOSE_DATA or ../shared/data)")
     p.add_argument("--max-takes", type=int, default=None, help="use only the first N takes per split part (quick checks)")
+    p.add_argument("--hidden", type=int, nargs="+", default=None,
+                   help="hidden layer sizes replacing the configuration's (architecture experiments)")
     args = p.parse_args(argv)
     out = args.out or ROOT / "addon" / "models" / f"{args.config}.onnx"
     t0 = time.time()
-    meta = recipe.train(args.config, out, seed=args.seed, epochs=args.epochs, data=args.data, max_takes=args.max_takes)
+    meta = recipe.train(args.config, out, seed=args.seed, epochs=args.epochs, data=args.data, max_takes=args.max_takes,
+                        hidden=args.hidden)
     print(f"wrote {out} and {out.with_suffix('.json').name} in {time.time() - t0:.0f} s")
     print(json.dumps(meta["metrics"], indent=1))
     return 0

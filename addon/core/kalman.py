@@ -118,6 +118,22 @@ def estimate_r_var(net_quats: np.ndarray | Sequence[np.ndarray], ref_quats: np.n
     return np.maximum(np.var(e, axis=0), 1e-12)
 
 
+def estimate_white_r_var(meas_quats: np.ndarray | Sequence[np.ndarray],
+                         ref_quats: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+    """The white part of the measurement noise ``[K, 3]`` (rad²): half the variance of the error's
+    frame-to-frame change, so a constant misalignment and a slow drift (which no filter can remove
+    and which would only make it lag) do not count. Arguments as :func:`estimate_r_var`.
+    """
+    nets, refs = _as_take_list(meas_quats), _as_take_list(ref_quats)
+    if len(nets) != len(refs):
+        raise ValueError(f"{len(nets)} measured takes but {len(refs)} reference takes")
+    steps = [np.diff(rot.log(rot.multiply(rot.conjugate(r), n)), axis=0) for n, r in zip(nets, refs) if len(n) > 1]
+    if not steps:
+        raise ValueError("estimate_white_r_var needs a take of at least 2 frames")
+    d = np.concatenate(steps, axis=0)
+    return np.maximum(0.5 * np.mean(d * d, axis=0), 1e-12)
+
+
 def estimate_sigma_a2(ref_quats: np.ndarray | Sequence[np.ndarray], fps: float) -> np.ndarray:
     """White-angular-acceleration variance ``[K, 3]`` (rad²/s⁴) of ground-truth orientations.
 

@@ -109,9 +109,12 @@ def tune_strengths(scores: dict, jitter_ratio: float = 0.6) -> dict[str, float]:
 
 
 def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: Path | None = None,
-          max_takes: int | None = None, log=print) -> dict:
-    """Train configuration ``name`` and write ``out`` (.onnx) and its .json metadata. Returns the metadata."""
-    spec = CONFIGS[name]
+          max_takes: int | None = None, log=print, hidden: list[int] | None = None) -> dict:
+    """Train configuration ``name`` and write ``out`` (.onnx) and its .json metadata. Returns the metadata.
+
+    ``hidden``: hidden layer sizes replacing the configuration's (architecture experiments).
+    """
+    spec = dict(CONFIGS[name], **({"hidden": list(hidden)} if hidden else {}))
     cfg = spec["config"]
     rng = np.random.default_rng(seed)
     t0 = time.time()
@@ -140,6 +143,9 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
     losses = train_mse(net, x_epoch, y, _weights(cfg), n_epochs, rng, lr=spec["lr"],
                        weight_decay=spec.get("weight_decay", 1e-4), log=log)
 
+    # One noisy realisation of the validation sensors, for the variance head's scale and for R.
+    sens_va = augment(va, rng) if spec["noise"] else va.sensors
+    x_va = dataset.take_features(va, cfg, sens_va)
     var_head = None
     variance_scale = 1.0
     if spec["variance_head"]:
@@ -148,21 +154,27 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
         r2 = _residual_sq(net, x_tr, tr, cfg, mean, std, sens_tr)
         h = net.hidden((x_tr - mean) / std)
         var_head = train_log_variance(h, r2, epochs=8, rng=rng)
-        sens_va = augment(va, rng) if spec["noise"] else va.sensors
-        x_va = dataset.take_features(va, cfg, sens_va)
         lv_va = net.hidden((x_va - mean) / std) @ var_head[0] + var_head[1]
         variance_scale = float(np.mean(_residual_sq(net, x_va, va, cfg, mean, std, sens_va) / np.exp(lv_va)))
 
     # R from the network's validation error, Q from the training reference's variability.
-    sens_va = augment(va, rng) if spec["noise"] else va.sensors
-    x_va = dataset.take_features(va, cfg, sens_va)
     rel_va = features.decode_output(net.forward((x_va - mean) / std), features.relative_limbs(sens_va), cfg)
     r_var = np.maximum(kalman.estimate_r_var(rel_va, va.rel_gt), 1e-6)
     sigma_a2 = kalman.estimate_sigma_a2([tr.rel_gt[a:b] for a, b in zip(tr.starts[:-1], tr.starts[1:])], dataset.FPS)
     # Row 0 (Pelvis) carries the global pelvis sensor through the filter: its R is the sensor's own
     # noise (noisy vs clean pelvis on validation), its Q the reference pelvis's global variability.
+    # Rows the sensors measure (the pelvis, and the lower legs and forearms the network passes through)
+    # take the sensors' white noise as R: their misalignment and drift are offsets no filter removes.
     if spec["noise"]:
-        r_var[0] = np.maximum(kalman.estimate_r_var(sens_va[:, None, 0], va.sensors[:, None, 0])[0], 1e-6)
+        def per_take(a: np.ndarray) -> list[np.ndarray]:  # frame differences never cross a take boundary
+            return [a[i:j] for i, j in zip(va.starts[:-1], va.starts[1:])]
+
+        r_var[0] = np.maximum(kalman.estimate_white_r_var(per_take(sens_va[:, None, 0]),
+                                                          per_take(va.sensors[:, None, 0]))[0], 1e-6)
+        if cfg.get("override_sensor_segments"):
+            meas = [int(i) for i in body.SENSOR_SEGMENTS[1:]]
+            r_var[meas] = np.maximum(kalman.estimate_white_r_var(per_take(rel_va[:, meas]),
+                                                                 per_take(va.rel_gt[:, meas])), 1e-6)
     sigma_a2[0] = kalman.estimate_sigma_a2([tr.sensors[a:b, None, 0] for a, b in zip(tr.starts[:-1], tr.starts[1:])],
                                            dataset.FPS)[0]
     params = kalman.FilterParams(r_var=r_var, sigma_a2=np.maximum(sigma_a2, 1e-6))

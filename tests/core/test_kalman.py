@@ -235,6 +235,23 @@ def test_estimate_r_var_and_sigma_a2_recover_known_values():
     np.testing.assert_allclose(kf.estimate_var_ref([var[:30], var[30:]]), var.mean(axis=0))
 
 
+def test_white_r_var_ignores_a_constant_misalignment_and_a_slow_drift():
+    """Two takes, each with its own sensor misalignment (3° per axis) and heading drift: the white
+    estimate finds the white noise alone, where the plain variance pools the takes' offsets."""
+    F, K, sig = 10_000, 3, 0.01  # 0.6° white noise, as a good IMU
+    rng = np.random.default_rng(5)
+    truths, zs = [], []
+    for seed in (0, 1):
+        truth = _rotating(F, K, seed)
+        mis = rot.exp(np.radians(3.0) * rng.standard_normal((K, 3)))
+        drift = rot.exp(np.linspace(0.0, 1.0, F)[:, None, None] * np.radians([0.0, 0.0, 3.0]))
+        zs.append(rot.multiply(rot.multiply(rot.multiply(truth, mis[None]), drift),
+                               rot.exp(rng.normal(scale=sig, size=(F, K, 3)))))
+        truths.append(truth)
+    np.testing.assert_allclose(kf.estimate_white_r_var(zs, truths), sig**2, rtol=0.05)
+    assert np.all(kf.estimate_r_var(zs, truths).max(axis=1) > 3 * sig**2)  # offsets inflate the plain one
+
+
 def test_filter_params_round_trip_through_json():
     p = kf.FilterParams(np.full((23, 3), 0.01), np.full((23, 3), 400.0), var_ref=np.full((23, 3), 0.02))
     q = kf.FilterParams.from_dict(json.loads(json.dumps(p.to_dict())))
