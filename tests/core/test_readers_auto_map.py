@@ -211,3 +211,49 @@ def test_rig_named_from_the_viewers_side_is_swapped(tmp_path):
     assert "LeftUpperLeg=mixamorig:RightUpLeg" in t.meta["auto_mapping"]
     np.testing.assert_allclose(t.segment_quats, good.segment_quats, atol=1e-9)
     np.testing.assert_allclose(t.offsets_m, good.offsets_m, atol=1e-9)
+
+
+def _rig(spec: list[tuple[str, str | None]]) -> tuple[list[str], list[int]]:
+    names: list[str] = []
+    parents: list[int] = []
+    for name, parent in spec:
+        names.append(name)
+        parents.append(-1 if parent is None else names.index(parent))
+    return names, parents
+
+
+def _bandai_namco() -> list[tuple[str, str | None]]:
+    """Bandai Namco Research Motiondataset names: a ``joint_Root`` above the hips, side as ``_L``/``_R``."""
+    spec = [("joint_Root", None), ("Hips", "joint_Root"), ("Spine", "Hips"), ("Chest", "Spine"), ("Neck", "Chest"),
+            ("Head", "Neck")]
+    for s in "LR":
+        spec += [(f"Shoulder_{s}", "Chest"), (f"UpperArm_{s}", f"Shoulder_{s}"), (f"LowerArm_{s}", f"UpperArm_{s}"),
+                 (f"Hand_{s}", f"LowerArm_{s}"), (f"UpperLeg_{s}", "Hips"), (f"LowerLeg_{s}", f"UpperLeg_{s}"),
+                 (f"Foot_{s}", f"LowerLeg_{s}"), (f"Toes_{s}", f"Foot_{s}")]
+    return spec
+
+
+def _lafan1() -> list[tuple[str, str | None]]:
+    """Ubisoft LAFAN1 names (legs listed before the spine, no prefix)."""
+    spec = [("Hips", None)]
+    for side in ("Left", "Right"):
+        spec += [(f"{side}UpLeg", "Hips"), (f"{side}Leg", f"{side}UpLeg"), (f"{side}Foot", f"{side}Leg"),
+                 (f"{side}Toe", f"{side}Foot")]
+    spec += [("Spine", "Hips"), ("Spine1", "Spine"), ("Spine2", "Spine1"), ("Neck", "Spine2"), ("Head", "Neck")]
+    for side in ("Left", "Right"):
+        spec += [(f"{side}Shoulder", "Spine2"), (f"{side}Arm", f"{side}Shoulder"), (f"{side}ForeArm", f"{side}Arm"),
+                 (f"{side}Hand", f"{side}ForeArm")]
+    return spec
+
+
+@pytest.mark.parametrize("spec, expect", [
+    (_bandai_namco(), {"Pelvis": "Hips", "LeftShoulder": "Shoulder_L", "LeftUpperArm": "UpperArm_L",
+                       "LeftForeArm": "LowerArm_L", "RightToe": "Toes_R", "L5": "Spine", "T8": "Chest"}),
+    (_lafan1(), {"Pelvis": "Hips", "LeftUpperLeg": "LeftUpLeg", "LeftLowerLeg": "LeftLeg", "RightShoulder": "RightShoulder",
+                 "RightUpperArm": "RightArm", "L5": "Spine", "T12": "Spine1", "T8": "Spine2", "Neck": "Neck"}),
+])
+def test_public_dataset_rigs(spec, expect):
+    names, parents = _rig(spec)
+    assert B.maps.detect_convention(names) is None
+    g = auto_map.guess_mapping(names, parents)
+    assert g is not None and {k: g[k] for k in expect} == expect
