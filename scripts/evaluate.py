@@ -81,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(takes)} takes, {sum(r['frames'] for r in result['takes'])} frames at {model.fps:g} Hz, model {model.path.name}"
           f"{', noisy sensors' if noise else ''}")
     print(table(result["aggregate"]))
+    for row in result["takes"]:
+        if row.get("note"):
+            print(f"note: {Path(row['file']).name}: {row['note']}")
     if args.markdown:
         print(markdown(result["aggregate"]))
     if args.plots:

@@ -118,6 +118,8 @@ def convert(job: Job) -> Result:
 
         outputs: dict[str, str] = {}
         notes: list[str] = []
+        if est.reference_note:
+            notes.append(est.reference_note)
         blend = out / f"{job.name}.blend"
         staged[blend] = temp_name(blend)
         save_blend(staged[blend])

@@ -69,6 +69,8 @@ class ImportResult:
             guessed = "; skeleton mapped from its joint names (check the limbs; the panel shows the mapping)"
             if meta.get("auto_mapping_note"):
                 guessed += "; " + meta["auto_mapping_note"]
+        if self.estimate.reference_note:
+            err += f" ({self.estimate.reference_note})"
         return (f"Imported {self.obj.name}: {self.frames} frames, {self.duration_s:.1f} s at "
                 f"{self.fps:g} fps, {self.estimate.mode} smoothing, {err}{guessed}")
 

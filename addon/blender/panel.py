@@ -37,6 +37,9 @@ class SPARSEPOSE_PT_main(bpy.types.Panel):
             row.label(text=f"max {obj['knee_error_max'] * 100:.1f} cm")
         else:
             box.label(text="No reference: no knee error")
+        est = state.get(obj)
+        if est is not None and est.reference_note:  # e.g. an MVN upper-body set-up: its legs are not measured
+            box.label(text=est.reference_note.split(" (")[0].capitalize(), icon="ERROR")
         if s.skeleton_mapping.startswith("guessed"):  # a guessed rig mapping: let the user see and check it
             box.label(text="Skeleton mapped from joint names", icon="QUESTION")
             box.prop(s, "skeleton_mapping", text="")

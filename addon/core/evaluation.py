@@ -45,6 +45,8 @@ def score_take(take: Take, model: Model, variants: list[Variant], noise: sensors
     """
     base = estimate(with_sensors(take, noise, seed), model, mode="none", strength=0.0)
     row: dict = {"file": take.source or take.name, "frames": base.n_frames}
+    if base.reference_note:
+        row["note"] = base.reference_note
     ests: dict[str, Estimate] = {}
     for v in variants:
         e = base if v.mode == "none" else resmooth(base, v.mode, v.strength)

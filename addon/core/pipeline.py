@@ -46,6 +46,8 @@ class Estimate:
     filter_params: object = None
     model_name: str = ""
     strength_defaults: dict | None = None
+    #: what the reader says about the reference's quality (e.g. an MVN set-up without leg sensors), or None
+    reference_note: str | None = None
 
     @property
     def n_frames(self) -> int:
@@ -100,6 +102,7 @@ def estimate(take: Take, model: Model, mode: str = "rts", strength: float | None
         reference_offsets_m=None if ref is None else ref.offsets(),
         filter_params=model.filter_params, model_name=model.path.stem,
         strength_defaults={m: default_strength(model, m) for m in smoothing.MODES},
+        reference_note=None if ref is None else ref.meta.get("reference_note"),
     )
     return resmooth(est, mode, strength)
 

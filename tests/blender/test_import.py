@@ -111,6 +111,10 @@ def test_import_mvnx(scene, shared_data):
     est = state.get(obj)
     check_one_key_per_frame(obj, est.n_frames)
     assert obj.sparsepose.reference is not None
+    # an upper-body MVN set-up: the report says its knee errors are against legs nobody measured
+    path = str(shared_data / "mvn/test_mocap.mvnx")
+    res = importer.build(bpy.context, importer.estimate_for(path, importer.ImportOptions()), importer.ImportOptions(), path)
+    assert "legs are not measured" in res.summary()
 
 
 def test_import_amc_finds_its_asf(scene, shared_data):

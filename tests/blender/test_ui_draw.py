@@ -53,6 +53,16 @@ def test_panel_draw_with_estimate(scene, model_path):
     log = draw(panel.SPARSEPOSE_PT_main, bpy.context)
     assert {"smoothing_mode", "smoothing_strength", "sparsepose_overlay"} <= set(log)
     assert any(s.startswith("Knee error: mean") for s in log)
+    assert not any("not measured" in s for s in log)
+
+
+def test_panel_says_when_the_reference_legs_are_not_measured(scene, shared_data):
+    from addon.blender import importer
+
+    path = str(shared_data / "mvn/test_mocap.mvnx")  # MVN upper-body set-up
+    importer.build(bpy.context, importer.estimate_for(path, importer.ImportOptions()), importer.ImportOptions(), path)
+    log = draw(panel.SPARSEPOSE_PT_main, bpy.context)
+    assert "The reference's legs are not measured" in log
 
 
 def test_operator_draw(registered):

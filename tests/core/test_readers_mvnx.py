@@ -61,6 +61,7 @@ def test_axes_offsets_and_sensors(tmp_path):
     # Five sensors present: aligned to their segments.
     assert t.sensor_quats is not None and t.sensor_valid.all()
     assert np.degrees(rot.angle_between(t.sensor_quats, t.segment_quats[:, body.SENSOR_SEGMENTS])).max() < 1e-6
+    assert "reference_note" not in t.meta  # lower-leg sensors: the legs are measured
 
 
 def test_upper_body_has_no_sensor_quats(tmp_path):
@@ -71,6 +72,7 @@ def test_upper_body_has_no_sensor_quats(tmp_path):
     assert t.meta["mvnx_sensor_quats"].shape == (2, 4, 4)
     quats, valid = t.sensors()  # virtual sensors from the reference
     assert quats.shape == (2, 5, 4) and valid.all()
+    assert "legs are not measured" in t.meta["reference_note"]  # said, since the knee error scores fake legs
 
 
 def test_bad_files(tmp_path):
@@ -140,3 +142,13 @@ def test_extra_segments_are_ignored_and_missing_ones_named(tmp_path):
     (tmp_path / "nohead.mvnx").write_text(text.replace('<segment label="Head"', '<segment label="Skull"'))
     with pytest.raises(TakeError, match="Head are missing"):
         read_take(tmp_path / "nohead.mvnx")
+
+
+def test_upper_body_reference_is_flagged_in_the_evaluation(shared_data):
+    """The MVN sample's legs are not measured: evaluate.py's per-take row says so beside its knee error."""
+    from addon.core import evaluation
+    from addon.core.network import Model
+
+    take = read_take(shared_data / "mvn/test_mocap.mvnx")
+    row, _ = evaluation.score_take(take, Model.load(), [evaluation.Variant("rts", "rts", 0.75)])
+    assert "legs are not measured" in row["note"] and row["rts"]["knee_error_m"] > 0

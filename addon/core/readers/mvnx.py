@@ -73,6 +73,10 @@ def _to_core_q(q_xsens: np.ndarray) -> np.ndarray:
     return rot.multiply(rot.multiply(XSENS_TO_CORE, q_xsens), rot.conjugate(XSENS_TO_CORE))
 
 
+#: MVN sensor labels on the legs; a set-up with none of them (upper body) has no measured legs.
+LEG_SENSOR_LABELS = ("RightUpperLeg", "RightLowerLeg", "RightFoot", "LeftUpperLeg", "LeftLowerLeg", "LeftFoot")
+
+
 def read_mvnx(path: str | Path) -> Take:
     """Read an MVNX file → :class:`Take` (``segment_quats [F, 23, 4]``, ``root_pos_m [F, 3]``, ``offsets_m [23, 3]``)."""
     path = Path(path)
@@ -160,6 +164,10 @@ def read_mvnx(path: str | Path) -> Take:
             "units": "m", "mvnx_version": version, "configuration": subject.get("configuration", ""),
             "calibration_frames": sorted(calib), "mvnx_sensor_labels": sensor_labels,
             "segment_positions_m": rot.rotate(XSENS_TO_CORE, pos)}
+    if sensor_labels and not any(lab in sensor_labels for lab in LEG_SENSOR_LABELS):
+        # MVN moves unmeasured legs rigidly with the pelvis: a knee error against them measures nothing
+        meta["reference_note"] = ("the reference's legs are not measured (no leg sensors in this MVN set-up: "
+                                  "MVN keeps them rigid with the pelvis), so its knee errors score nothing real")
     if "tpose" in calib:
         el = _find(calib["tpose"], "orientation")
         tq = _numbers([el.text or ""], 4 * n_seg, "orientation (tpose calibration frame)", path, [0])
