@@ -13,7 +13,7 @@ and Q every segment axis is an independent 2-state filter, so the covariances ar
 three arrays ``p00, p01, p11`` of shape ``[frames, K, 3]``.
 
 Speed. The only sequential dimension is time, and a Python loop over every frame of an hour
-take is too slow, so the batch functions use :func:`run_blocked`: the take is cut into blocks
+take is too slow, so the batch functions use :func:`.blocked.run_blocked`: the take is cut into blocks
 that are filtered side by side (one numpy call covers all blocks), each block starting a
 warm-up stretch early from a guess. A stable filter forgets its initial state geometrically,
 so after the warm-up every block is on the sequential trajectory; this is *checked* (each
@@ -28,21 +28,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from . import rotations as rot
+from .blocked import BLOCK_COST_RATIO, State, apply_block_signs, block_signs, plan_blocks, run_blocked
+from .quat_kernels import _TINY, padded_components, qconjmul_c, qdist_c, qexp_c, qlog_c, qmul_c, qnormalize_c, vdist
 
 #: Prior of the error state before the first measurement: an uninformative angle variance
 #: (rad²), so the first valid measurement is taken as it is, and an angular-velocity sd (rad/s).
 P0_ANGLE_VAR = 1e6
 P0_OMEGA_SD = 10.0
-
-_TINY = 1e-300
-
-State = tuple  # tuple of arrays, each with the block (batch) axis first
-
 
 # --------------------------------------------------------------------------- parameters
 
@@ -218,186 +215,7 @@ def warmup_frames(radius: float, start_error: float = 0.5, tol: float = 1e-11) -
     return int(1.3 * math.log(tol / start_error) / math.log(radius)) + 16
 
 
-# --------------------------------------------------------------------------- quaternion components
-# Quaternions as tuples (w, x, y, z) of same-shaped arrays: every op is one contiguous numpy call.
-
-
-# Cos(θ/2) and sin(θ/2)/θ as polynomials in θ² (Taylor): with m terms the first omitted cos
-# term (θ²/4)^m/(2m)! stays below 2⁻⁵⁴ for θ² ≤ _POLY_MAX[m], so the result is exact to rounding.
-_COS_C = tuple((-1) ** n / (4.0**n * math.factorial(2 * n)) for n in range(8))
-_SINC_C = tuple((-1) ** n * 0.5 / (4.0**n * math.factorial(2 * n + 1)) for n in range(8))
-_POLY_MAX = tuple((m, 4.0 * (2.0**-54 * math.factorial(2 * m)) ** (1.0 / m)) for m in range(4, 9))
-#: The same for float32 arrays (omitted term below 2⁻²⁵): fewer terms.
-_POLY_MAX32 = tuple((m, 4.0 * (2.0**-25 * math.factorial(2 * m)) ** (1.0 / m)) for m in range(2, 9))
-#: A positive floor for divisors that stays positive in the array's own precision.
-_TINY32 = 1e-37
-
-
-def _tiny(a: np.ndarray) -> float:
-    return _TINY32 if a.dtype == np.float32 else _TINY
-
-
-def _horner(c: tuple, x: np.ndarray) -> np.ndarray:
-    r = c[-1] * x
-    for a in c[-2:0:-1]:
-        r += a
-        r *= x
-    r += c[0]
-    return r
-
-
-def qexp_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
-    """Exp of a rotation vector given as components → ``(w, x, y, z)``.
-
-    Angles up to ~1.3 rad (every per-frame increment in practice) use Taylor polynomials of
-    the lowest degree that is exact to rounding for the largest angle present (numpy's
-    ``sin``/``cos`` are slow); larger ones the trig form.
-    """
-    a2 = x * x
-    a2 += y * y
-    a2 += z * z
-    top = float(a2.max(initial=0.0))
-    for m, lim in (_POLY_MAX32 if a2.dtype == np.float32 else _POLY_MAX):
-        if top <= lim:
-            c, k = _horner(_COS_C[:m], a2), _horner(_SINC_C[:m], a2)
-            break
-    else:
-        ang = np.sqrt(a2)
-        h = 0.5 * ang
-        k = np.sin(h)
-        k /= np.maximum(ang, _tiny(ang))  # sin(h)/angle; 0/tiny = 0 keeps the zero rotation exact
-        c = np.cos(h)
-    return c, x * k, y * k, z * k
-
-
-def qmul_c(a: tuple, b: tuple) -> tuple:
-    """Hamilton product ``a ⊗ b`` of component tuples."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    w = aw * bw
-    w -= ax * bx
-    w -= ay * by
-    w -= az * bz
-    x = aw * bx
-    x += ax * bw
-    x += ay * bz
-    x -= az * by
-    y = aw * by
-    y -= ax * bz
-    y += ay * bw
-    y += az * bx
-    z = aw * bz
-    z += ax * by
-    z -= ay * bx
-    z += az * bw
-    return w, x, y, z
-
-
-def qconjmul_c(a: tuple, b: tuple) -> tuple:
-    """``a⁻¹ ⊗ b`` for unit component tuples."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    w = aw * bw
-    w += ax * bx
-    w += ay * by
-    w += az * bz
-    x = aw * bx
-    x -= ax * bw
-    x -= ay * bz
-    x += az * by
-    y = aw * by
-    y += ax * bz
-    y -= ay * bw
-    y -= az * bx
-    z = aw * bz
-    z -= ax * by
-    z += ay * bx
-    z -= az * bw
-    return w, x, y, z
-
-
-def qlog_c(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple:
-    """Log on the short path (angle ≤ π) → rotation-vector components.
-
-    Invariant to the sign and to the norm of ``q``: ``Log(c·q) = Log(q)`` for any ``c ≠ 0``.
-    """
-    s = x * x
-    s += y * y
-    s += z * z
-    np.sqrt(s, out=s)
-    k = np.arctan2(s, np.abs(w))
-    k *= np.copysign(2.0, w)
-    k /= np.maximum(s, _tiny(s))
-    return x * k, y * k, z * k
-
-
-def qnormalize_c(q: tuple) -> tuple:
-    """Unit-norm copy of a component tuple: float32 recursions drift off the unit sphere (~1e-8 a step)."""
-    n = q[0] * q[0]
-    for c in q[1:]:
-        n += c * c
-    np.sqrt(n, out=n)
-    return tuple(c / n for c in q)
-
-
-def qdist_c(a: tuple, b: tuple) -> np.ndarray:
-    """Largest component difference of ``a`` and ``±b`` (sign-aligned per element), reduced to the first axis."""
-    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
-    s = np.where(d < 0.0, -1.0, 1.0)
-    m = np.abs(a[0] - s * b[0])
-    for i in (1, 2, 3):
-        m = np.maximum(m, np.abs(a[i] - s * b[i]))
-    return m.reshape(m.shape[0], -1).max(axis=1)
-
-
-def vdist(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarray:
-    """Largest absolute difference of paired arrays, reduced to the first axis."""
-    m = None
-    for x, y in zip(a, b):
-        d = np.abs(x - y).reshape(x.shape[0], -1).max(axis=1)
-        m = d if m is None else np.maximum(m, d)
-    return m
-
-
-def padded_components(a: np.ndarray, n_pad: int, fill: Sequence[float], dtype=np.float64) -> np.ndarray:
-    """``[F, K, C]`` → contiguous components ``[C, n_pad, K]``, rows past F set to ``fill [C]``."""
-    F = a.shape[0]
-    out = np.empty((a.shape[-1], n_pad) + a.shape[1:-1], dtype=dtype)
-    out[:, :F] = np.moveaxis(a, -1, 0)
-    if n_pad > F:
-        out[:, F:] = np.asarray(fill, float).reshape((-1, 1) + (1,) * (a.ndim - 2))
-    return out
-
-
-# --------------------------------------------------------------------------- blocked recursion
-
-
-@dataclass
-class BlockPlan:
-    """How :func:`run_blocked` cuts ``n`` steps: ``blocks`` blocks of ``length`` kept steps, ``warmup`` before each.
-
-    Block 0 runs steps ``[0, length + warmup)`` from the true initial state; block ``b ≥ 1`` runs
-    ``[b·length, (b+1)·length + warmup)`` and keeps the last ``length``. Outputs must be allocated
-    with ``n_pad`` rows; inputs too (or clipped), since the last block runs into the padding.
-    """
-
-    n: int
-    blocks: int
-    length: int
-    warmup: int
-
-    @property
-    def n_pad(self) -> int:
-        return self.blocks * self.length + self.warmup
-
-    def kept(self, b: int) -> tuple[int, int]:
-        """Steps ``[start, stop)`` whose outputs block ``b`` owns."""
-        return (0 if b == 0 else b * self.length + self.warmup), (b + 1) * self.length + self.warmup
-
-
-#: Per-step numpy overhead over per-block cost, in blocks: sets the number of blocks (measured).
-_BLOCK_COST_RATIO = 40.0
-_MIN_BLOCKED_STEPS = 2048
+# --------------------------------------------------------------------------- precision
 
 
 @dataclass(frozen=True)
@@ -417,32 +235,9 @@ class Precision:
 
 
 PRECISIONS: dict[str, Precision] = {
-    "float64": Precision(np.float64, 1e-11, 1e-11, _BLOCK_COST_RATIO),
-    "float32": Precision(np.float32, 1e-6, 2e-5, 2.0 * _BLOCK_COST_RATIO),
+    "float64": Precision(np.float64, 1e-11, 1e-11, BLOCK_COST_RATIO),
+    "float32": Precision(np.float32, 1e-6, 2e-5, 2.0 * BLOCK_COST_RATIO),
 }
-
-
-def plan_blocks(n: int, warmup: int, n_blocks: int | None = None, cost_ratio: float = _BLOCK_COST_RATIO) -> BlockPlan:
-    """A :class:`BlockPlan` for ``n`` steps whose recursion forgets a guessed state in ``warmup`` steps.
-
-    The number of blocks minimises (steps) × (cost per step) ≈ ``(n/B + W)(c0 + c1·B)``:
-    ``B ≈ sqrt(c0/c1 · n / W)``; one block (the plain sequential loop) for short or slowly
-    forgetting recursions.
-    """
-    n = int(n)
-    warmup = max(int(warmup), 1)
-    if n_blocks is None:
-        if n < _MIN_BLOCKED_STEPS or 4 * warmup > n:
-            n_blocks = 1
-        else:
-            n_blocks = int(round(math.sqrt(cost_ratio * n / warmup)))
-            n_blocks = max(1, min(n_blocks, n // (2 * warmup)))
-    n_blocks = max(1, int(n_blocks))
-    if n_blocks == 1 or n <= warmup + n_blocks:
-        return BlockPlan(n, 1, n, 0)
-    length = -(-(n - warmup) // n_blocks)
-    n_blocks = -(-(n - warmup) // length)
-    return BlockPlan(n, n_blocks, length, warmup)
 
 
 def _precision(p) -> Precision:
@@ -452,114 +247,6 @@ def _precision(p) -> Precision:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {p!r}")
     return PRECISIONS[key]
 
-
-def _take(state: State, sel) -> State:
-    return tuple(a[sel] for a in state)
-
-
-def _put(state: State, sel, values: State) -> State:
-    out = []
-    for a, v in zip(state, values):
-        a = a.copy()
-        a[sel] = v
-        out.append(a)
-    return tuple(out)
-
-
-Step = Callable[[State, np.ndarray, "slice | np.ndarray"], State]
-
-
-def run_blocked(
-    plan: BlockPlan,
-    step: Step,
-    init: State,
-    guess: Callable[[np.ndarray], State] | None = None,
-    dist: Callable[[State, State], np.ndarray] | None = None,
-    tol: float = 1e-11,
-) -> dict:
-    """Run the recursion ``state = step(state, idx, wr)`` over steps ``0 … n−1`` as planned.
-
-    ``step`` gets the state (arrays with the block axis first, ``[B, ...]``), the step index of
-    every block ``idx [B]`` (reaching into the padding, ``< n_pad``) and the same rows as an
-    index for writing, ``wr`` (a strided ``slice`` when all blocks run, else ``idx``); it writes
-    its outputs and returns the next state. ``init`` is the state before step 0 (block axis of
-    size 1); ``guess(idx)`` an approximate state before steps ``idx``; ``dist(a, b) -> [B]`` the
-    discrepancy of two states (sign-invariant for quaternions).
-
-    Blocks whose warm-up did not reach the previous block's end state within ``tol`` are run
-    again from that state until all agree, so the outputs are those of the sequential loop.
-    Returns ``{"start", "end", "passes", "reruns", "blocks", "warmup"}``: every block's state
-    at the start of its kept steps and at the end (for sign alignment by the caller).
-    """
-    B, L, W = plan.blocks, plan.length, plan.warmup
-    stats = {"passes": 1, "reruns": 0, "blocks": B, "warmup": W}
-    if B == 1:
-        state = init
-        ar = np.arange(plan.n)
-        for j in range(plan.n):
-            state = step(state, ar[j:j + 1], slice(j, j + 1))
-        return {"start": init, "end": state, **stats}
-    if guess is None or dist is None:
-        raise ValueError("a blocked run needs guess() and dist()")
-    starts = np.arange(B) * L
-    g = guess(starts[1:])
-    state = tuple(np.concatenate((a, b), axis=0) for a, b in zip(init, g))
-    start = state
-    span = (B - 1) * L + 1
-    for j in range(L + W):
-        if j == W:
-            start = state
-        state = step(state, starts + j, slice(j, j + span, L))
-    end = state
-    while True:
-        d = dist(_take(start, slice(1, None)), _take(end, slice(None, -1)))
-        bad = np.nonzero(~(d <= tol))[0] + 1
-        if bad.size == 0:
-            break
-        if stats["passes"] > B or not np.all(np.isfinite(d)):  # each pass settles the first bad block
-            raise FloatingPointError("run_blocked: the recursion does not settle (non-finite state)")
-        stats["passes"] += 1
-        stats["reruns"] += int(bad.size)
-        s = _take(end, bad - 1)
-        start = _put(start, bad, s)
-        for j in range(W, L + W):
-            idx = bad * L + j
-            s = step(s, idx, idx)
-        end = _put(end, bad, s)
-    return {"start": start, "end": end, **stats}
-
-
-def block_signs(plan: BlockPlan, start_q: tuple, end_q: tuple) -> np.ndarray | None:
-    """``[B, ...]`` sign per block that makes every block's quaternions continue the previous block's.
-
-    ``start_q``/``end_q`` are component tuples of the blocks' start and end states. None when no
-    block needs a flip.
-    """
-    if plan.blocks == 1:
-        return None
-    d = sum(start_q[i][1:] * end_q[i][:-1] for i in range(4))
-    s = np.cumprod(np.where(d < 0.0, -1.0, 1.0), axis=0)
-    if np.all(s > 0):
-        return None
-    return np.concatenate((np.ones_like(s[:1]), s), axis=0)
-
-
-def apply_block_signs(plan: BlockPlan, signs: np.ndarray | None, *arrays: np.ndarray, rows_first: bool = False) -> None:
-    """Multiply, in place, each block's kept rows by its sign ``[K]``: arrays are components
-    ``[C, n_pad, K]``, or ``[n_pad, K, C]`` with ``rows_first``."""
-    if signs is None:
-        return
-    for b in range(1, plan.blocks):
-        flip = np.flatnonzero(signs[b] < 0)
-        if flip.size == 0:
-            continue
-        a0, a1 = plan.kept(b)
-        for a in arrays:
-            for k in flip.tolist():  # only the flipped segments (usually the global pelvis row alone)
-                if rows_first:
-                    a[a0:a1, k] *= -1.0
-                else:
-                    a[:, a0:a1, k] *= -1.0
 
 
 # --------------------------------------------------------------------------- covariances

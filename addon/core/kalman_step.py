@@ -8,7 +8,8 @@ import math
 
 import numpy as np
 
-from .kalman import STEADY_RTOL, _TINY, FilterParams, _prepare_r, covariance_settled, initial_covariance, process_noise
+from .kalman import STEADY_RTOL, FilterParams, _prepare_r, covariance_settled, initial_covariance, process_noise
+from .quat_kernels import _TINY
 
 # Ufuncs called directly with their output array: on these tiny arrays the per-call overhead is
 # the cost, and a same-shape contiguous operation is ~3x cheaper than a broadcast or strided one,
@@ -31,7 +32,7 @@ def _product_terms(rows: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.nd
     return ca, cb, sign
 
 
-#: ``a ⊗ b`` and ``conj(a) ⊗ b``, term order as in :func:`kalman.qmul_c`.
+#: ``a ⊗ b`` and ``conj(a) ⊗ b``, term order as in :func:`.quat_kernels.qmul_c`.
 _MUL = _product_terms(("+ww-xx-yy-zz", "+wx+xw+yz-zy", "+wy-xz+yw+zx", "+wz+xy-yx+zw"))
 _CONJ_MUL = _product_terms(("+ww+xx+yy+zz", "+wx-xw-yz+zy", "+wy+xz-yw-zx", "+wz-xy+yx-zw"))
 _IDENTITY = np.array([[1.0], [0.0], [0.0], [0.0]])

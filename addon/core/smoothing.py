@@ -31,7 +31,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from . import kalman as kf
+from . import blocked, kalman as kf
+from . import quat_kernels as qk
 from .kalman_step import KalmanStep
 from . import rotations as rot
 
@@ -164,8 +165,8 @@ def _normalised(q: np.ndarray) -> np.ndarray:
 
 def _ema_step(x: tuple, y: tuple, a: np.ndarray) -> tuple:
     """``slerp(x, y, a)`` on the short path, as ``x ⊗ Exp(a · Log(x⁻¹ ⊗ y))``; component arrays."""
-    lx, ly, lz = kf.qlog_c(*kf.qconjmul_c(x, y))
-    return kf.qmul_c(x, kf.qexp_c(a * lx, a * ly, a * lz))
+    lx, ly, lz = qk.qlog_c(*qk.qconjmul_c(x, y))
+    return qk.qmul_c(x, qk.qexp_c(a * lx, a * ly, a * lz))
 
 
 def _one_euro_step(x: tuple, d: tuple, y: tuple, g: np.ndarray, first: np.ndarray, c: tuple) -> tuple:
@@ -176,7 +177,7 @@ def _one_euro_step(x: tuple, d: tuple, y: tuple, g: np.ndarray, first: np.ndarra
     Returns ``(x, d)``.
     """
     fps, a_d, r0, rb = c
-    l = kf.qlog_c(*kf.qconjmul_c(x, y))  # the change to the new sample, rad
+    l = qk.qlog_c(*qk.qconjmul_c(x, y))  # the change to the new sample, rad
     gd = a_d * g
     d = tuple(d[i] + gd * (fps * l[i] - d[i]) for i in range(3))
     speed = d[0] * d[0]
@@ -187,7 +188,7 @@ def _one_euro_step(x: tuple, d: tuple, y: tuple, g: np.ndarray, first: np.ndarra
     a = r / (r + 1.0)
     a *= g
     a += first
-    return kf.qmul_c(x, kf.qexp_c(a * l[0], a * l[1], a * l[2])), d
+    return qk.qmul_c(x, qk.qexp_c(a * l[0], a * l[1], a * l[2])), d
 
 
 def _start_masks(ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -198,12 +199,12 @@ def _start_masks(ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _run_recursive(zin: np.ndarray, ok: np.ndarray, kind: str, consts: tuple, radius: float) -> np.ndarray:
-    """EMA (``kind='ema'``, consts ``(alpha,)``) or One Euro over ``[F, K, 4]`` via :func:`kalman.run_blocked`."""
+    """EMA (``kind='ema'``, consts ``(alpha,)``) or One Euro over ``[F, K, 4]`` via :func:`.blocked.run_blocked`."""
     F, K = ok.shape
     g, first = _start_masks(ok)
-    plan = kf.plan_blocks(F, kf.warmup_frames(radius))
+    plan = blocked.plan_blocks(F, kf.warmup_frames(radius))
     n_pad = plan.n_pad
-    yc = kf.padded_components(zin, n_pad, (1.0, 0.0, 0.0, 0.0))
+    yc = qk.padded_components(zin, n_pad, (1.0, 0.0, 0.0, 0.0))
     gp = np.zeros((n_pad, K))
     gp[:F] = g
     fp = np.zeros((n_pad, K))
@@ -222,7 +223,7 @@ def _run_recursive(zin: np.ndarray, ok: np.ndarray, kind: str, consts: tuple, ra
             return tuple(np.take(yc, idx, axis=1))
 
         one, zero = np.ones((1, K)), np.zeros((1, K))
-        info = kf.run_blocked(plan, step, (one, zero, zero, zero), guess, lambda a, b: kf.qdist_c(a, b))
+        info = blocked.run_blocked(plan, step, (one, zero, zero, zero), guess, lambda a, b: qk.qdist_c(a, b))
     else:
         dt = 1.0 / consts[0]
 
@@ -237,11 +238,11 @@ def _run_recursive(zin: np.ndarray, ok: np.ndarray, kind: str, consts: tuple, ra
             return (y[0], y[1], y[2], y[3], zero, zero, zero)
 
         def dist(a, b):
-            return np.maximum(kf.qdist_c(a[:4], b[:4]), kf.vdist(a[4:], b[4:]) * dt)
+            return np.maximum(qk.qdist_c(a[:4], b[:4]), qk.vdist(a[4:], b[4:]) * dt)
 
         one, zero = np.ones((1, K)), np.zeros((1, K))
-        info = kf.run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, dist)
-    kf.apply_block_signs(plan, kf.block_signs(plan, info["start"][:4], info["end"][:4]), outq, rows_first=True)
+        info = blocked.run_blocked(plan, step, (one, zero, zero, zero, zero, zero, zero), guess, dist)
+    blocked.apply_block_signs(plan, blocked.block_signs(plan, info["start"][:4], info["end"][:4]), outq, rows_first=True)
     return outq[:F]
 
 

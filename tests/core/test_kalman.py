@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from addon.core import kalman as kf
+from addon.core import quat_kernels as qk
 from addon.core.kalman_step import KalmanStep
 from addon.core import metrics as mt
 from addon.core import rotations as rot
@@ -268,7 +269,7 @@ def test_exp_polynomial_matches_trig():
     z0 = np.zeros_like(a)
     for big in (0.0, 2.0):  # the second forces the trig path for the same values
         x = np.append(a, big)
-        w, vx, _, _ = kf.qexp_c(x, np.zeros_like(x), np.zeros_like(x))
+        w, vx, _, _ = qk.qexp_c(x, np.zeros_like(x), np.zeros_like(x))
         np.testing.assert_allclose(w[:-1], np.cos(a / 2), atol=3e-16)
         np.testing.assert_allclose(vx[:-1], np.sin(a / 2), atol=3e-16)
     assert z0.size == 2001
