@@ -4,6 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from addon.core import body
+from addon.core import rotations as rot
 from addon.core.readers import auto_map, bvh as B, read_take
 from addon.core.take import TakeError
 
@@ -15,7 +17,8 @@ from .test_retarget import random_motion, skeleton, write
     ("Bip01 R Thigh", "Right", "UpperLeg"), ("DEF-thigh.L", "Left", "UpperLeg"), ("LeftHip", "Left", "UpperLeg"),
     ("LHipJoint", "Left", None), ("Hip", None, "Pelvis"), ("LUArm", "Left", "UpperArm"), ("LFArm", "Left", "ForeArm"),
     ("LShoulder", "Left", "ShoulderOrUpperArm"), ("lShldr", "Left", "UpperArm"), ("upperarm_r", "Right", "UpperArm"),
-    ("lowerarm_twist_01_l", "Left", None), ("RightHandThumb1", "Right", None), ("neck_01", None, "Neck"),
+    ("lowerarm_twist_01_l", "Left", "ForeArmTwist"), ("lThighBend", "Left", "UpperLeg"), ("lShldrTwist", "Left", "UpperArmTwist"),
+    ("neckLower", None, "Neck"), ("spine_twist", None, None), ("RightHandThumb1", "Right", None), ("neck_01", None, "Neck"),
     ("LeftToe_End", "Left", None), ("ball_l", "Left", "Toe"), ("calf_r", "Right", "LowerLeg"),
     ("lradius", "Left", "ForeArm"), ("leftleg", "Left", "LowerLeg"), ("HeadTop_End", None, None),
     ("RightCollar", "Right", "Shoulder"), ("R_Elbow", "Right", "ForeArm"), ("Bip01 L Toe0", "Left", "Toe"),
@@ -257,3 +260,93 @@ def test_public_dataset_rigs(spec, expect):
     assert B.maps.detect_convention(names) is None
     g = auto_map.guess_mapping(names, parents)
     assert g is not None and {k: g[k] for k in expect} == expect
+
+
+def _genesis8() -> list[tuple[str, str | None]]:
+    """Daz Genesis 8 names: bend/twist limb pairs, the spine and the pelvis both hanging off ``hip``."""
+    spec = [("hip", None), ("pelvis", "hip"), ("abdomenLower", "hip"), ("abdomenUpper", "abdomenLower"),
+            ("chestLower", "abdomenUpper"), ("chestUpper", "chestLower"), ("neckLower", "chestUpper"),
+            ("neckUpper", "neckLower"), ("head", "neckUpper")]
+    for s in "lr":
+        spec += [(f"{s}ThighBend", "pelvis"), (f"{s}ThighTwist", f"{s}ThighBend"), (f"{s}Shin", f"{s}ThighTwist"),
+                 (f"{s}Foot", f"{s}Shin"), (f"{s}Metatarsals", f"{s}Foot"), (f"{s}Toe", f"{s}Metatarsals"),
+                 (f"{s}Collar", "chestUpper"), (f"{s}ShldrBend", f"{s}Collar"), (f"{s}ShldrTwist", f"{s}ShldrBend"),
+                 (f"{s}ForearmBend", f"{s}ShldrTwist"), (f"{s}ForearmTwist", f"{s}ForearmBend"),
+                 (f"{s}Hand", f"{s}ForearmTwist")]
+    return spec
+
+
+def test_genesis_bend_twist_pairs():
+    """A limb split into a bend and a twist joint: the segment starts at the bend joint and turns with the
+    twist joint below it (which carries the bend too); Unreal's twist leaves beside the chain change nothing."""
+    names, parents = _rig(_genesis8())
+    g = auto_map.guess_mapping(names, parents)
+    assert g["Pelvis"] == "pelvis" and g["LeftUpperLeg"] == ("lThighTwist", "lThighBend")
+    assert g["LeftLowerLeg"] == "lShin" and g["LeftFoot"] == "lFoot" and g["LeftToe"] == "lToe"
+    assert g["RightUpperArm"] == ("rShldrTwist", "rShldrBend") and g["RightForeArm"] == ("rForearmTwist", "rForearmBend")
+    assert g["LeftShoulder"] == "lCollar" and g["Head"] == "head" and g["Neck"] == ("neckUpper", "neckLower")
+    assert (g["L5"], g["T8"]) == ("abdomenLower", "chestUpper")
+    # Unreal: twist bones are leaves beside the chain, so the segments keep their own joints
+    ue = [("pelvis", None), ("spine_01", "pelvis"), ("neck_01", "spine_01"), ("head", "neck_01")]
+    for s in "lr":
+        ue += [(f"thigh_{s}", "pelvis"), (f"thigh_twist_01_{s}", f"thigh_{s}"), (f"calf_{s}", f"thigh_{s}"),
+               (f"foot_{s}", f"calf_{s}"), (f"clavicle_{s}", "spine_01"), (f"upperarm_{s}", f"clavicle_{s}"),
+               (f"upperarm_twist_01_{s}", f"upperarm_{s}"), (f"lowerarm_{s}", f"upperarm_{s}"),
+               (f"lowerarm_twist_01_{s}", f"lowerarm_{s}"), (f"hand_{s}", f"lowerarm_{s}")]
+    g = auto_map.guess_mapping(*_rig(ue))
+    assert g["LeftUpperLeg"] == "thigh_l" and g["RightUpperArm"] == "upperarm_r" and g["RightForeArm"] == "lowerarm_r"
+
+
+def test_genesis_twist_joint_turns_the_thigh(tmp_path):
+    """Read from a file: the test rig in Genesis spelling with a twist joint halfway down each thigh.
+    With the twist at 0 it reads like the rig without one; twisted by 30° about the bone, the thigh turns
+    by 30° about its own axis (the twist joint drives the segment) and the knee stays where it was."""
+    import copy
+
+    from .test_retarget import R3, channel_index
+
+    names = {"Hips": "hip", "LowerBack": "abdomenLower", "Spine": "chestLower", "Spine1": "chestUpper",
+             "Neck": "neckLower", "Neck1": "neckUpper", "Head": "head"}
+    for side, s in (("Left", "l"), ("Right", "r")):
+        names.update({f"{side}UpLeg": f"{s}ThighBend", f"{side}Leg": f"{s}Shin", f"{side}Foot": f"{s}Foot",
+                      f"{side}ToeBase": f"{s}Toe", f"{side}Shoulder": f"{s}Collar", f"{side}Arm": f"{s}ShldrBend",
+                      f"{side}ForeArm": f"{s}ForearmBend", f"{side}Hand": f"{s}Hand",
+                      f"{side[0]}HipJoint": f"{s}HipHelper"})
+    J0 = skeleton("mb")
+    data0 = random_motion(J0, spine=True)
+
+    def genesis(twist_deg: float):
+        J, cols = [], []
+        for k, jt in enumerate(J0):
+            jt = copy.deepcopy(jt)
+            c0 = channel_index(J0, J0[k].name)
+            if jt.name in ("LeftLeg", "RightLeg"):  # its thigh's twist joint takes half the offset
+                tw = B.BvhJoint(names[J0[jt.parent].name].replace("Bend", "Twist"), -1, jt.offset / 2, list(R3))
+                tw.parent = next(i for i, x in enumerate(J) if x.name == names[J0[jt.parent].name])
+                J.append(tw)
+                cols.append(np.zeros((len(data0), 3)) + [0.0, twist_deg, 0.0])  # Yrotation: about the bone
+                jt.offset = jt.offset / 2
+            parent_name = None if jt.parent < 0 else names.get(J0[jt.parent].name, J0[jt.parent].name)
+            jt.name = names.get(jt.name, jt.name)
+            if parent_name is not None:
+                twist = parent_name.replace("Bend", "Twist")
+                jt.parent = next(i for i, x in enumerate(J) if x.name == (twist if "ThighBend" in parent_name else parent_name))
+            J.append(jt)
+            cols.append(data0[:, c0:c0 + len(jt.channels)])
+        return J, np.hstack(cols)
+
+    ref = B.read_bvh(write(tmp_path, "mb.bvh", skeleton("mb"), np.vstack((data0[:1], data0))))
+    J, data = genesis(0.0)
+    flat = B.read_bvh(write(tmp_path, "genesis0.bvh", J, data), units="cmu")
+    assert flat.meta["convention"] == "auto" and "LeftUpperLeg=lThighTwist" in flat.meta["auto_mapping"]
+    np.testing.assert_allclose(flat.segment_quats, ref.segment_quats, atol=1e-9)
+    np.testing.assert_allclose(flat.offsets_m, ref.offsets_m, atol=1e-9)
+    J, data = genesis(30.0)
+    t = B.read_bvh(write(tmp_path, "genesis30.bvh", J, data), units="cmu")
+    thigh = body.INDEX["LeftUpperLeg"]
+    d = rot.log(rot.multiply(rot.conjugate(flat.segment_quats[:, thigh]), t.segment_quats[:, thigh]))
+    np.testing.assert_allclose(np.degrees(np.linalg.norm(d, axis=-1)), 30.0, atol=1e-6)
+    np.testing.assert_allclose(np.abs(d[:, 2]) / np.linalg.norm(d, axis=-1), 1.0, atol=1e-9)  # about the thigh (Z)
+    knee = body.forward_kinematics(t.segment_quats, t.offsets_m, t.root_pos_m)[:, body.INDEX["LeftLowerLeg"]]
+    knee0 = body.forward_kinematics(flat.segment_quats, flat.offsets_m, flat.root_pos_m)[:, body.INDEX["LeftLowerLeg"]]
+    np.testing.assert_allclose(knee, knee0, atol=1e-9)

@@ -1,7 +1,7 @@
 """A mapping to the 23 MVN segments for skeletons no known convention covers, from joint names and the hierarchy.
 
-Mixamo, Unreal mannequins, Perception Neuron, LAFAN1/Ubisoft, Rokoko, OptiTrack Motive, 3ds Max Biped,
-Rigify deform bones and many more name their joints with the same few words in different spellings:
+Mixamo, Unreal mannequins, Daz Genesis, Perception Neuron, LAFAN1/Ubisoft, Rokoko, OptiTrack Motive, 3ds Max
+Biped, Rigify deform bones, Second Life and many more name their joints with the same few words in different spellings:
 ``mixamorig:LeftUpLeg``, ``thigh_l``, ``LThigh``, ``Bip01 L Thigh``, ``DEF-thigh.L``. A name is split into
 words (namespace, camelCase, ``_ . - space``, digits), a side word (left/right, l/r) is taken out, and
 the rest is looked up in :data:`ROLE_WORDS`. Names alone do not decide: the hierarchy does.
@@ -16,6 +16,10 @@ the rest is looked up in :data:`ROLE_WORDS`. Names alone do not decide: the hier
 * The neck segment turns with the neck joint nearest the head and starts at the lowest one. A rig
   with no joint named head or neck (Rigify's ``spine.004`` … ``spine.006``) has its spine go on above
   the chest: the top of that chain is the head, the joints between are the neck.
+* A limb split into a bend and a twist joint on the chain (Genesis' ``lThighBend`` → ``lThighTwist`` →
+  ``lShin``) starts at the bend joint and turns with the twist joint, which carries both. Twist bones
+  beside the chain (Unreal's ``upperarm_twist_01_l``) change nothing. When the spine and the legs hang
+  off one joint above the pelvis (Genesis' ``hip``), the spine starts there.
 * Sides come from the names, so a rig named from the viewer's side (or a mirrored recording) would
   read as a body facing backwards with its feet pointing back: :func:`sides_mirrored` checks the
   rest pose's toes against the front the names imply, and the reader then swaps the sides.
@@ -46,7 +50,7 @@ ROLE_WORDS: dict[str, str] = {
     **dict.fromkeys(("arm", "upperarm", "uparm", "uarm", "humerus", "shldr", "armupper"), "UpperArm"),
     **dict.fromkeys(("forearm", "lowerarm", "loarm", "farm", "elbow", "radius", "armlower"), "ForeArm"),
     **dict.fromkeys(("hand", "wrist"), "Hand"),
-    **dict.fromkeys(("neck", "lowerneck", "upperneck"), "Neck"),
+    **dict.fromkeys(("neck", "lowerneck", "upperneck", "necklower", "neckupper"), "Neck"),
     "head": "Head",
     **dict.fromkeys(("hips", "pelvis"), "Pelvis"),
     "spine": "Spine",
@@ -56,8 +60,13 @@ SIDED_ONLY: dict[str, str] = {"hip": "UpperLeg"}
 UNSIDED_ONLY: dict[str, str] = {"hip": "Pelvis"}
 #: Words that carry no meaning of their own (rig and exporter prefixes).
 NOISE_WORDS = frozenset(("mixamorig", "bip", "biped", "def", "org", "mch", "cc", "base", "jnt", "bn", "b", "j", "sk",
-                         "bone", "rig", "character", "ctrl", "m"))  # "m": Second Life's mPelvis, mHipLeft, ...
+                         "bone", "rig", "character", "ctrl", "m",  # "m": Second Life's mPelvis, mHipLeft, ...
+                         "bend"))  # Daz Genesis: lThighBend (the bone), lThighTwist (its twist below it)
+#: A limb word with this word too is a twist joint of that limb: role ``<role>Twist`` (Genesis' lThighTwist,
+#: Unreal's upperarm_twist_01_l). One on the chain to the next segment turns the segment (see guess_mapping).
+TWIST_WORD = "twist"
 _UNSIDED_ROLES = ("Neck", "Head", "Pelvis", "Spine")
+_LIMB_ROLES = ("UpperLeg", "LowerLeg", "UpperArm", "ForeArm")
 _SIDES = {"left": "Left", "l": "Left", "right": "Right", "r": "Right"}
 
 
@@ -72,6 +81,8 @@ def words(name: str) -> list[str]:
 def classify(name: str) -> tuple[str | None, str | None]:
     """``(side "Left"/"Right"/None, role)`` of one joint name; role None when the words name nothing known."""
     ws = [w for w in words(name) if w not in NOISE_WORDS]
+    twist = TWIST_WORD in ws
+    ws = [w for w in ws if w != TWIST_WORD]
     side = None
     rest = []
     for w in ws:
@@ -88,10 +99,14 @@ def classify(name: str) -> tuple[str | None, str | None]:
                 side, key = s, tail
                 break
     if side is not None and key in SIDED_ONLY:
-        return side, SIDED_ONLY[key]
-    if side is None and key in UNSIDED_ONLY:
-        return None, UNSIDED_ONLY[key]
-    return side, ROLE_WORDS.get(key)
+        role = SIDED_ONLY[key]
+    elif side is None and key in UNSIDED_ONLY:
+        role = UNSIDED_ONLY[key]
+    else:
+        role = ROLE_WORDS.get(key)
+    if twist:
+        return side, (role + "Twist" if role in _LIMB_ROLES else None)
+    return side, role
 
 
 class _Tree:
@@ -222,13 +237,23 @@ def guess_mapping(names: Sequence[str], parents: Sequence[int]) -> dict[str, map
     for s in ("Left", "Right"):
         out.update({s + k: v for k, v in legs[s].items()})
         out.update({s + k: v for k, v in arms[s].items()})
+        for limb, seg, nxt in ((legs[s], "UpperLeg", "LowerLeg"), (legs[s], "LowerLeg", "Foot"),
+                               (arms[s], "UpperArm", "ForeArm"), (arms[s], "ForeArm", "Hand")):
+            if nxt in limb:
+                tw = [j for j in tree.path(limb[seg], limb[nxt]) if j in roles.get((s, seg + "Twist"), [])]
+                if tw:  # a twist joint on the way to the next segment turns this one (Genesis' lThighTwist)
+                    out[s + seg] = (tw[-1], limb[seg])
     arm_tops = [arms[s].get("Shoulder", arms[s]["UpperArm"]) for s in ("Left", "Right")]
-    head = _first_below(tree, pelvis, roles.get((None, "Head"), []))
+    root = tree.lca([pelvis] + arm_tops)
+    head = _first_below(tree, root, roles.get((None, "Head"), [])) if root is not None else None
     necks = set(roles.get((None, "Neck"), []))
     chest = tree.lca(arm_tops + ([head] if head is not None else []))
-    if chest is None or not (chest == pelvis or tree.is_below(chest, pelvis)):
+    if chest is None:
         return None
-    while chest in necks and chest != pelvis:  # arms hanging off a neck joint: the chest is below it
+    # the spine starts at the pelvis, or where it and the pelvis branch off one joint (Genesis: hip → pelvis
+    # for the legs, hip → abdomenLower → … → chestUpper for the spine)
+    base = pelvis if chest == pelvis or tree.is_below(chest, pelvis) else tree.lca([pelvis, chest])
+    while chest in necks and chest != base:  # arms hanging off a neck joint: the chest is below it
         chest = tree.parents[chest]
     if head is None:  # Rigify: the spine goes on above the chest as neck and head
         above = sorted((j for j in roles.get((None, "Spine"), []) if tree.is_below(j, chest)), key=tree.depth)
@@ -239,8 +264,8 @@ def guess_mapping(names: Sequence[str], parents: Sequence[int]) -> dict[str, map
         neck_line = [j for j in tree.path(chest, head) if j in necks]
         if neck_line:
             out["Neck"] = neck_line[0] if len(neck_line) == 1 else (neck_line[-1], neck_line[0])
-    if chest != pelvis:
-        out.update(_spread_spine(tree.path(pelvis, chest) + [chest]))
+    if chest != base:
+        out.update(_spread_spine(tree.path(base, chest) + [chest]))
     used = [v for v in out.values() if isinstance(v, int)] + [j for v in out.values() if isinstance(v, tuple) for j in v]
     if len(used) != len(set(used)):
         return None
