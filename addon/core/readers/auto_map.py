@@ -24,7 +24,7 @@ the rest is looked up in :data:`ROLE_WORDS`. Names alone do not decide: the hier
   read as a body facing backwards with its feet pointing back: :func:`sides_mirrored` checks the
   rest pose's toes against the front the names imply, and the reader then swaps the sides.
 
-Joints the words do not cover (twist, roll, fingers, props, end effectors) are ignored; they move with
+Joints the words do not cover (roll, fingers, props, end effectors, twist bones beside the chain) are ignored; they move with
 their parent. A guess is returned only when every required segment is found on both sides and the
 chains are consistent: anything else is left to the reader's "unknown skeleton" error, which names the
 segments it could not map. The guess is reported in the take's metadata, never applied silently.
