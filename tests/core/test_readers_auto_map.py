@@ -249,7 +249,23 @@ def _lafan1() -> list[tuple[str, str | None]]:
     return spec
 
 
+def _perception_neuron() -> list[tuple[str, str | None]]:
+    """Axis Neuron (Perception Neuron) names: four spine joints, no toes, ``InHand`` finger roots."""
+    spec = [("Hips", None)]
+    for side in ("Right", "Left"):
+        spec += [(f"{side}UpLeg", "Hips"), (f"{side}Leg", f"{side}UpLeg"), (f"{side}Foot", f"{side}Leg")]
+    spec += [("Spine", "Hips"), ("Spine1", "Spine"), ("Spine2", "Spine1"), ("Spine3", "Spine2"), ("Neck", "Spine3"),
+             ("Head", "Neck")]
+    for side in ("Right", "Left"):
+        spec += [(f"{side}Shoulder", "Spine3"), (f"{side}Arm", f"{side}Shoulder"), (f"{side}ForeArm", f"{side}Arm"),
+                 (f"{side}Hand", f"{side}ForeArm"), (f"{side}HandThumb1", f"{side}Hand"),
+                 (f"{side}InHandIndex", f"{side}Hand"), (f"{side}HandIndex1", f"{side}InHandIndex")]
+    return spec
+
+
 @pytest.mark.parametrize("spec, expect", [
+    (_perception_neuron(), {"Pelvis": "Hips", "LeftShoulder": "LeftShoulder", "LeftHand": "LeftHand", "L5": "Spine",
+                            "L3": "Spine1", "T12": "Spine2", "T8": "Spine3", "Neck": "Neck", "RightFoot": "RightFoot"}),
     (_bandai_namco(), {"Pelvis": "Hips", "LeftShoulder": "Shoulder_L", "LeftUpperArm": "UpperArm_L",
                        "LeftForeArm": "LowerArm_L", "RightToe": "Toes_R", "L5": "Spine", "T8": "Chest"}),
     (_lafan1(), {"Pelvis": "Hips", "LeftUpperLeg": "LeftUpLeg", "LeftLowerLeg": "LeftLeg", "RightShoulder": "RightShoulder",
