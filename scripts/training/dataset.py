@@ -81,6 +81,11 @@ class Arrays:
     rel_gt: np.ndarray      # [N, 23, 4] pelvis-relative reference orientations
     starts: np.ndarray      # [T + 1]
 
+    def per_take(self, a: np.ndarray) -> list[np.ndarray]:
+        """``a [N, ...]`` (frames of these takes) cut into one array per take, so that nothing
+        computed over frames (differences, windows, noise) crosses a take boundary."""
+        return [a[i:j] for i, j in zip(self.starts[:-1], self.starts[1:])]
+
 
 def stack(takes: list[Take]) -> Arrays:
     sens, rel, starts = [], [], [0]
@@ -96,7 +101,7 @@ def take_features(arrays: Arrays, config: dict, sensors: np.ndarray | None = Non
     """Window features of every take (windows never cross a take boundary), ``[N, D]``."""
     sensors = arrays.sensors if sensors is None else sensors
     parts = []
-    for a, b in zip(arrays.starts[:-1], arrays.starts[1:]):
-        x, _ = features.window_features(sensors[a:b], np.ones((b - a, 5), bool), config)
+    for s in arrays.per_take(sensors):
+        x, _ = features.window_features(s, np.ones((len(s), 5), bool), config)
         parts.append(x)
     return np.concatenate(parts)

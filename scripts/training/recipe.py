@@ -50,8 +50,8 @@ def augment(arrays: dataset.Arrays, rng: np.random.Generator, noise: sensors.Noi
     """
     noise = replace(noise or NOISE, dropout=0.0)
     out = []
-    for a, b in zip(arrays.starts[:-1], arrays.starts[1:]):
-        q, _ = sensors.apply_noise(arrays.sensors[a:b], dataset.FPS, noise, seed=int(rng.integers(1 << 31)))
+    for s in arrays.per_take(arrays.sensors):
+        q, _ = sensors.apply_noise(s, dataset.FPS, noise, seed=int(rng.integers(1 << 31)))
         out.append(q)
     return np.concatenate(out)
 
@@ -160,23 +160,19 @@ def train(name: str, out: Path, seed: int = 0, epochs: int | None = None, data: 
     # R from the network's validation error, Q from the training reference's variability.
     rel_va = features.decode_output(net.forward((x_va - mean) / std), features.relative_limbs(sens_va), cfg)
     r_var = np.maximum(kalman.estimate_r_var(rel_va, va.rel_gt), 1e-6)
-    sigma_a2 = kalman.estimate_sigma_a2([tr.rel_gt[a:b] for a, b in zip(tr.starts[:-1], tr.starts[1:])], dataset.FPS)
-    # Row 0 (Pelvis) carries the global pelvis sensor through the filter: its R is the sensor's own
-    # noise (noisy vs clean pelvis on validation), its Q the reference pelvis's global variability.
-    # Rows the sensors measure (the pelvis, and the lower legs and forearms the network passes through)
-    # take the sensors' white noise as R: their misalignment and drift are offsets no filter removes.
+    sigma_a2 = kalman.estimate_sigma_a2(tr.per_take(tr.rel_gt), dataset.FPS)
+    # Rows the sensors measure take the sensors' white noise as R (their misalignment and drift are
+    # offsets no filter removes): row 0 carries the global pelvis sensor through the filter (noisy vs
+    # clean pelvis on validation; its Q is the reference pelvis's global variability), and the lower
+    # legs and forearms are passed through by the network.
     if spec["noise"]:
-        def per_take(a: np.ndarray) -> list[np.ndarray]:  # frame differences never cross a take boundary
-            return [a[i:j] for i, j in zip(va.starts[:-1], va.starts[1:])]
-
-        r_var[0] = np.maximum(kalman.estimate_white_r_var(per_take(sens_va[:, None, 0]),
-                                                          per_take(va.sensors[:, None, 0]))[0], 1e-6)
+        r_var[0] = np.maximum(kalman.estimate_white_r_var(va.per_take(sens_va[:, None, 0]),
+                                                          va.per_take(va.sensors[:, None, 0]))[0], 1e-6)
         if cfg.get("override_sensor_segments"):
             meas = [int(i) for i in body.SENSOR_SEGMENTS[1:]]
-            r_var[meas] = np.maximum(kalman.estimate_white_r_var(per_take(rel_va[:, meas]),
-                                                                 per_take(va.rel_gt[:, meas])), 1e-6)
-    sigma_a2[0] = kalman.estimate_sigma_a2([tr.sensors[a:b, None, 0] for a, b in zip(tr.starts[:-1], tr.starts[1:])],
-                                           dataset.FPS)[0]
+            r_var[meas] = np.maximum(kalman.estimate_white_r_var(va.per_take(rel_va[:, meas]),
+                                                                 va.per_take(va.rel_gt[:, meas])), 1e-6)
+    sigma_a2[0] = kalman.estimate_sigma_a2(tr.per_take(tr.sensors[:, None, 0]), dataset.FPS)[0]
     params = kalman.FilterParams(r_var=r_var, sigma_a2=np.maximum(sigma_a2, 1e-6))
 
     meta = {
