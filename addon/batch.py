@@ -62,6 +62,9 @@ class Options:
     rig_object: str | None = None
     #: also write ``<take>.fbx`` through Blender's own FBX exporter (the character when ``rig``, else the estimate)
     fbx: bool = False
+    #: how the pose curves are stored (``blender.bake.STORE_*``): AUTO (samples for takes over 10 min),
+    #: KEYFRAMES or SAMPLES
+    curves: str = "AUTO"
 
 
 @dataclass

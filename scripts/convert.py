@@ -36,6 +36,8 @@ from addon.core import modes  # noqa: E402
 from addon.core.grounding import ROOT_MODES  # noqa: E402
 
 WORKER_MODULE = "addon.blender.batch_convert"
+#: ``--curves`` (``addon.blender.bake.STORE_*`` in lower case; a test checks they match)
+CURVES = ("auto", "keyframes", "samples")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="JSON/TOML joint mapping (MVN segment = joint) for BVH rigs neither known nor recognised by name")
     p.add_argument("--units", metavar="U", help="source length units of BVH/AMC takes: m, cm, mm, in, cmu or metres "
                                                 "per unit (default: from the rig, else guessed from the leg length)")
+    p.add_argument("--curves", default="auto", choices=CURVES,
+                   help="how the .blend stores the pose curves: auto (keyframes; F-curve samples, 12 bytes a frame "
+                        "instead of ~70, for takes over 10 minutes: an hour fits in memory), keyframes, samples")
     p.add_argument("--report", action="store_true", help="write report.json and report.csv")
     p.add_argument("--plots", action="store_true", help="write <take>_knee_error.png (paper Figure 2 style)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="convert N takes at a time (processes)")
@@ -157,7 +162,7 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
         bvh_units=bvh_units, plots=args.plots,
         mapping=str(Path(args.mapping).resolve()) if args.mapping else None, units=args.units or None,
         rig=str(Path(args.rig).resolve()) if args.rig else None, rig_object=args.rig_object or None,
-        fbx="fbx" in args.format,
+        fbx="fbx" in args.format, curves=args.curves.upper(),
     )
     return args, options, [replace(j, options=options) for j in jobs]
 

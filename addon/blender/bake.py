@@ -27,6 +27,34 @@ from . import armature, compat
 GROUP_PROPS = "SparsePose"
 Progress = Callable[[float], None] | None
 
+#: How the pose curves are stored. A keyframe costs Blender ~70 bytes and the depsgraph keeps a copy of
+#: every action it evaluates; an F-curve *sample* (``FCurve.convert_to_samples``) costs 12. An hour at
+#: 60 fps is 41 M keys on the estimate and its reference: 5.8 GB as keyframes, 1 GB as samples.
+STORE_AUTO, STORE_KEYFRAMES, STORE_SAMPLES = "AUTO", "KEYFRAMES", "SAMPLES"
+STORE_ITEMS = [
+    (STORE_AUTO, "Auto", "Keyframes, or samples for takes longer than 10 minutes at 60 fps"),
+    (STORE_KEYFRAMES, "Keyframes", "One editable keyframe per frame (about 70 bytes each in Blender)"),
+    (STORE_SAMPLES, "Samples", "Baked F-curve samples (12 bytes a frame; Graph Editor > Channel > "
+                               "Samples to Keys makes a curve editable)"),
+]
+#: Frames from which ``STORE_AUTO`` stores samples (10 minutes at 60 fps).
+SAMPLE_FRAMES = 36_000
+#: What the import report says when the pose curves are samples.
+SAMPLES_NOTE = ("pose curves stored as samples (12 bytes a frame instead of ~70 for a keyframe; "
+                "Graph Editor > Channel > Samples to Keys makes them editable)")
+
+
+def use_samples(storage: str, n_frames: int) -> bool:
+    """Whether ``storage`` (``STORE_*``) stores a take of ``n_frames`` as F-curve samples."""
+    if storage == STORE_SAMPLES:
+        return True
+    return storage == STORE_AUTO and n_frames >= SAMPLE_FRAMES
+
+
+def is_sampled(fc) -> bool:
+    """The F-curve holds samples (``convert_to_samples``) rather than keyframes."""
+    return len(fc.sampled_points) > 0
+
 
 @dataclass
 class ChannelSet:
@@ -139,14 +167,16 @@ def _action_for(obj: bpy.types.Object, new_action: bool, name: str | None) -> bp
 
 def write(
     obj: bpy.types.Object, frames: np.ndarray, channels: ChannelSet, *, new_action: bool = False,
-    action_name: str | None = None, remove_others: bool = False, handles: bool = False, progress: Progress = None,
+    action_name: str | None = None, remove_others: bool = False, handles: bool = False, samples: bool = False,
+    progress: Progress = None,
 ) -> bpy.types.Action:
     """Write ``channels`` as F-curves with one key per frame at ``frames`` (linear interpolation).
 
     Reuses the assigned action (refilling existing curves in place) unless ``new_action``.
     ``remove_others`` drops the slot's other F-curves. ``handles`` also writes flat Bézier
-    handles (linear keys ignore them; ~1.5× the cost). Touches the object's animation data and
-    that action only. Returns the action.
+    handles (linear keys ignore them; ~1.5× the cost). ``samples``: each curve is converted to
+    F-curve samples right after it is filled (integer ``frames``), so no more than one curve's keys
+    exist at a time. Touches the object's animation data and that action only. Returns the action.
     """
     action = _action_for(obj, new_action, action_name)
     ch = compat.assign(obj, action)
@@ -165,6 +195,9 @@ def write(
     for c, (path, index, group) in enumerate(channels.paths):
         wanted.add((path, index))
         fc = ch.ensure(path, index, group)
+        if is_sampled(fc):  # keys added to a sampled curve would sit beside its samples: start afresh
+            ch.remove(fc)
+            fc = ch.new(path, index, group)
         kp = fc.keyframe_points
         if len(kp) != n:
             kp.clear()
@@ -176,6 +209,8 @@ def write(
             h_left[:, 1] = h_right[:, 1] = co[:, 1]
             kp.foreach_set("handle_left", h_left.ravel())
             kp.foreach_set("handle_right", h_right.ravel())
+        if samples and n:
+            fc.convert_to_samples(int(round(frames[0])), int(round(frames[-1])) + 1)  # end excluded
         if progress is not None and (c % 16 == 15 or c == total - 1):
             progress((c + 1) / total)
     if remove_others:
@@ -188,23 +223,32 @@ def write(
 def bake_pose(
     obj: bpy.types.Object, quats: np.ndarray, root_pos_m: np.ndarray | None, *, frame_start: float = 1.0,
     props: dict[str, np.ndarray] | None = None, new_action: bool = False, action_name: str | None = None,
-    progress: Progress = None,
+    samples: bool = False, progress: Progress = None,
 ) -> bpy.types.Action:
     """Bake a whole take onto ``obj``: ``quats [F, 23, 4]`` core global orientations,
     ``root_pos_m [F, 3]`` (or None), optional animated custom properties ``props`` (name → ``[F]``).
 
-    One key per frame per channel at ``frame_start + k``. Object mode; touches the object's
-    pose-bone rotation modes, custom properties named in ``props`` and its action.
+    One key per frame per channel at ``frame_start + k``; with ``samples`` the pose curves are F-curve
+    samples (the property curves stay keyframes: the overlay reads them back). Object mode; touches
+    the object's pose-bone rotation modes, custom properties named in ``props`` and its action.
     """
     rest_quats, rest_heads = armature.rest_pose(obj)
     for pb in obj.pose.bones:
         if pb.rotation_mode != "QUATERNION":
             pb.rotation_mode = "QUATERNION"
     channels = pose_channels(rest_quats, rest_heads, quats, root_pos_m)
-    if props:
-        channels = channels + property_channels(obj, props)
     frames = float(frame_start) + np.arange(channels.values.shape[1], dtype=float)
-    return write(obj, frames, channels, new_action=new_action, action_name=action_name, progress=progress)
+    if not (samples and props):
+        if props:
+            channels = channels + property_channels(obj, props)
+        return write(obj, frames, channels, new_action=new_action, action_name=action_name, samples=samples,
+                     progress=progress)
+    share = len(channels.paths) / (len(channels.paths) + len(props))
+    action = write(obj, frames, channels, new_action=new_action, action_name=action_name, samples=True,
+                   progress=None if progress is None else (lambda f: progress(share * f)))
+    write(obj, frames, property_channels(obj, props),
+          progress=None if progress is None else (lambda f: progress(share + (1.0 - share) * f)))
+    return action
 
 
 def frame_range(frames: Sequence[float] | np.ndarray) -> tuple[int, int]:

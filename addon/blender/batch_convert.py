@@ -25,7 +25,7 @@ from ..core import report
 from ..core.take import notes as take_notes
 from ..batch import Job, Result
 from ..core.writers import temp_name, write_estimate_bvh
-from . import importer, markers, state
+from . import bake, importer, markers, state
 
 _state = {"ready": False}
 
@@ -137,7 +137,7 @@ def convert(job: Job) -> Result:
             mode=o.mode, strength=o.strength, root=o.root, model_path=o.model or "", reference_path=job.reference or "",
             name=job.name, fps_mode=importer.FPS_RESAMPLE if o.fps else importer.FPS_SCENE,
             frame_range=importer.RANGE_SET,  # a fresh scene: its range is the take's
-            mapping_path=o.mapping or "", units=o.units or "",
+            mapping_path=o.mapping or "", units=o.units or "", curves=o.curves,
         )
         est = importer.estimate_for(job.path, opts)
         if o.fps:
@@ -151,6 +151,8 @@ def convert(job: Job) -> Result:
         if est.reference_note:
             notes.append(est.reference_note)
         notes += take_notes(est.take.meta)  # what the reader and the resampling found (gaps, fixed input)
+        if bake.SAMPLES_NOTE in built.scene_notes:
+            notes.append(bake.SAMPLES_NOTE)
         knee_note = markers.report_note(est)  # the predicted knee error's mean and the ranges to check
         if knee_note:
             notes.append(knee_note)

@@ -41,6 +41,8 @@ class ImportOptions:
     fps_mode: str = FPS_SCENE
     frame_range: str = RANGE_EXTEND
     frame_start: int = 1
+    #: ``bake.STORE_*``: keyframes, or F-curve samples (auto: for takes over 10 minutes)
+    curves: str = bake.STORE_AUTO
     height_m: float | None = None
     asf_path: str = ""
     reference_path: str = ""
@@ -214,8 +216,9 @@ def bake_estimate(
         props[state.PROP_VALID] = (valid if same else sample.valid(valid)).astype(float)
     elif state.PROP_VALID in obj.keys():
         del obj[state.PROP_VALID]
+    samples = bake.use_samples(obj.sparsepose.curve_storage, len(quats))
     bake.bake_pose(obj, quats, root, frame_start=frame_start, props=props, new_action=new_action,
-                   progress=progress)
+                   samples=samples, progress=progress)
     frames = float(frame_start) + np.arange(len(quats), dtype=float)
     mean, peak = knee_summary(est.knee_error, est.metrics)
     if mean is not None:
@@ -230,7 +233,7 @@ def bake_estimate(
         rq = est.reference_quats if same else sample.quats(est.reference_quats)
         ref_root = est.root_pos_m if est.source_root_m is None else est.source_root_m  # where the reference was
         bake.bake_pose(ref, rq, ref_root if same else sample.linear(ref_root), frame_start=frame_start,
-                       new_action=new_action)
+                       new_action=new_action, samples=samples)
     handlers.update_knee_colors(obj, bpy.context.scene.frame_current)
     return frames
 
@@ -340,6 +343,7 @@ def build(context, est, options: ImportOptions, source: str = "", progress=None)
             s.skeleton_mapping = skeleton_mapping_text(est.take.meta)
             s.height_m = options.height_m or 0.0
             s.frame_start = int(options.frame_start)
+            s.curve_storage = options.curves
             s.scene_fps = fps
             s.has_confidence = est.network.has_variance
             s.smoothing_mode = est.mode
@@ -349,6 +353,8 @@ def build(context, est, options: ImportOptions, source: str = "", progress=None)
         frames = bake_estimate(obj, est, frame_start=options.frame_start, fps=fps, new_action=True,
                                progress=lambda f: step(0.8 + 0.2 * f))
         said.append(apply_frame_range(scene, int(frames[0]), int(frames[-1]), options.frame_range))
+        if bake.use_samples(options.curves, len(frames)):
+            said.append(bake.SAMPLES_NOTE)
         for o in context.view_layer.objects:
             if o.select_get():
                 o.select_set(False)
@@ -374,6 +380,7 @@ def options_from_object(obj: bpy.types.Object) -> ImportOptions:
     s = obj.sparsepose
     return ImportOptions(
         mode=s.smoothing_mode, strength=s.smoothing_strength, root=s.root_mode, frame_start=s.frame_start,
+        curves=s.curve_storage,
         height_m=s.height_m or None, asf_path=s.asf_path, reference_path=s.reference_path,
         mapping_path=s.mapping_path, units=s.units,
         use_take_reference=s.use_take_reference, model_path=s.model_path,

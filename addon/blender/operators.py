@@ -10,7 +10,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 from bpy_extras.io_utils import ImportHelper
 
 from ..core.take import TakeError
-from . import apply_rig, armature, cleanup, importer, modes, preferences
+from . import apply_rig, armature, bake, cleanup, importer, modes, preferences
 
 FILTER_GLOB = "*.csv;*.mvnx;*.bvh;*.amc"
 EXTENSIONS = ".csv;.mvnx;.bvh;.amc"
@@ -60,6 +60,9 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
         default=importer.RANGE_EXTEND,
     )
     frame_start: IntProperty(name="Start Frame", default=1)
+    curve_storage: EnumProperty(name="Curves", items=bake.STORE_ITEMS, default=bake.STORE_AUTO,
+                                description="How the pose curves are stored: keyframes, or F-curve samples (12 bytes "
+                                            "a frame instead of ~70: an hour-long take fits in memory)")
     body: EnumProperty(
         name="Body",
         items=(("TAKE", "Take's Segments", "The take's own segment lengths (default body when it has none)"),
@@ -110,6 +113,7 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
         col.prop(self, "fps_mode")
         col.prop(self, "frame_range")
         col.prop(self, "frame_start")
+        col.prop(self, "curve_storage")
         col = layout.column(heading="Body")
         col.prop(self, "body", text="Lengths")
         if self.body == "HEIGHT":
@@ -148,6 +152,7 @@ class SPARSEPOSE_OT_import_take(bpy.types.Operator, ImportHelper):
         return importer.ImportOptions(
             mode=self.smoothing_mode, strength=None if self.use_tuned_strength else self.smoothing_strength,
             root=self.root_mode, fps_mode=self.fps_mode, frame_range=self.frame_range, frame_start=self.frame_start,
+            curves=self.curve_storage,
             height_m=self.height_m if self.body == "HEIGHT" else None,
             asf_path=self.asf_path, reference_path=self.reference_path,
             mapping_path=self.mapping_path, units=self.units,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from . import debounce, modes, overlay, state
+from . import bake, debounce, modes, overlay, state
 
 
 def _smoothing_items(self, context):
@@ -65,6 +65,8 @@ class SparsePoseObjectSettings(bpy.types.PropertyGroup):
     height_m: FloatProperty(name="Body Height", default=0.0, unit="LENGTH",
                             description="Body height used (0: the take's own segment lengths)")
     frame_start: IntProperty(name="Start Frame", default=1)
+    curve_storage: EnumProperty(name="Curves", items=bake.STORE_ITEMS, default=bake.STORE_AUTO,
+                                description="How the pose curves are stored (re-smoothing keeps it)")
     scene_fps: FloatProperty(name="Baked At", default=60.0, description="Frame rate the curves were baked at")
     has_confidence: BoolProperty(name="Model Has Confidence", default=False)
     status: StringProperty(name="Status", description="What the last re-smoothing did")

@@ -141,3 +141,38 @@ def test_no_keyframe_insert_in_addon():
     word = "keyframe" + "_insert"
     hits = [str(p.relative_to(ROOT)) for p in (ROOT / "addon").rglob("*.py") if re.search(word, p.read_text())]
     assert not hits, f"{word} found in {hits}: bake through addon/blender/bake.py"
+
+
+def test_samples_pose_the_same_and_back_to_keys(scene):
+    """``samples``: the pose curves become F-curve samples (no keyframes left), the armature poses exactly as
+    with keys at every frame, the property curves stay keyframes, and a keyframe re-bake leaves no sample behind."""
+    off = body.default_offsets(1.8)
+    obj = armature.create("Rig", off)
+    quats, root = random_take(40, seed=5)
+    bake.bake_pose(obj, quats, root, frame_start=3, props={"knee_error_left": np.linspace(0, 1, 40)}, samples=True)
+    ch = compat.channels(obj)
+    pose = [fc for fc in ch.fcurves if fc.data_path.startswith("pose.bones")]
+    assert len(pose) == 23 * 4 + 3
+    assert all(bake.is_sampled(fc) and len(fc.keyframe_points) == 0 and len(fc.sampled_points) == 40 for fc in pose)
+    prop = ch.find('["knee_error_left"]', 0)
+    assert not bake.is_sampled(prop) and len(prop.keyframe_points) == 40
+    for k in (0, 17, 39):
+        ev = evaluated(obj, 3 + k)
+        mw = np.array(ev.matrix_world)
+        heads = np.array([tuple(ev.pose.bones[n].head) for n in body.SEGMENTS]) @ mw[:3, :3].T + mw[:3, 3]
+        assert np.allclose(heads, body.forward_kinematics(quats[k], off, root[k]), atol=1e-5)
+    bake.bake_pose(obj, quats, root, frame_start=3)
+    assert not any(bake.is_sampled(fc) for fc in compat.channels(obj).fcurves)
+    assert all(len(fc.keyframe_points) == 40 for fc in compat.channels(obj).fcurves)
+
+
+@pytest.mark.parametrize("storage, n, want", [("AUTO", bake.SAMPLE_FRAMES - 1, False), ("AUTO", bake.SAMPLE_FRAMES, True),
+                                              ("KEYFRAMES", 10**6, False), ("SAMPLES", 2, True)])
+def test_storage_rule(storage, n, want):
+    assert bake.use_samples(storage, n) is want
+
+
+def test_convert_curves_choices_match_the_storage_items():
+    import scripts.convert as convert
+
+    assert tuple(c.upper() for c in convert.CURVES) == tuple(i[0] for i in bake.STORE_ITEMS)

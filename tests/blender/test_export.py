@@ -9,7 +9,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon import batch  # noqa: E402
-from addon.blender import export, state  # noqa: E402
+from addon.blender import compat, export, state  # noqa: E402
 from addon.core.writers.bvh import write_estimate_bvh  # noqa: E402
 
 from .test_apply_rig import bvh_rig, record_figure, skin  # noqa: E402
@@ -86,3 +86,38 @@ def test_blenders_exporters_run_headless_on_the_applied_rig(scene, shared_data, 
     assert len(new) == 1 and new[0].animation_data and new[0].animation_data.action
     if fmt == "bvh":  # Blender's BVH exporter writes Blender units: the re-import has the rig's size
         assert hip_to_foot(new[0], 20) == pytest.approx(hip, rel=0.05)
+
+
+@pytest.mark.parametrize("fmt", export.FORMATS)
+def test_sampled_import_resmooths_and_exports(scene, shared_data, tmp_path, fmt):
+    """Curves stored as samples (what an hour-long take gets): the estimate and its reference hold samples, the
+    report says so, re-smoothing keeps samples, and Blender's exporters carry the motion."""
+    from addon.blender import bake, cleanup
+
+    source = imported(shared_data / BVH, curve_storage="SAMPLES")
+    ref = source.sparsepose.reference
+    for obj in (source, ref):
+        pose = [fc for fc in compat.channels(obj).fcurves if fc.data_path.startswith("pose.bones")]
+        assert pose and all(bake.is_sampled(fc) for fc in pose)
+    n = state.get(source).n_frames
+    scene.frame_set(40)
+    before = np.array(source.pose.bones["LeftLowerLeg"].matrix)
+    cleanup.resmooth_object(source, mode="kalman", strength=0.3)
+    pose = [fc for fc in compat.channels(source).fcurves if fc.data_path.startswith("pose.bones")]
+    assert all(bake.is_sampled(fc) and len(fc.sampled_points) == n for fc in pose)
+    scene.frame_set(40)
+    assert not np.allclose(np.array(source.pose.bones["LeftLowerLeg"].matrix), before, atol=1e-6)
+    scene.frame_start, scene.frame_end = 1, n
+    out = export.export(source, tmp_path / f"est.{fmt}")
+    before = set(bpy.data.objects)
+    if fmt == "fbx":
+        assert bpy.ops.import_scene.fbx(filepath=str(out)) == {"FINISHED"}
+    elif fmt == "bvh":
+        blender_bvh_import(out)
+    else:
+        assert bpy.ops.import_scene.gltf(filepath=str(out)) == {"FINISHED"}
+    new = [o for o in bpy.data.objects if o not in before and o.type == "ARMATURE"]
+    assert len(new) == 1 and new[0].animation_data and new[0].animation_data.action
+    moved = compat.channels(new[0]).fcurves
+    assert any(len(fc.keyframe_points) >= n - 1 and np.ptp([k.co[1] for k in fc.keyframe_points]) > 0.05
+               for fc in moved)
