@@ -112,44 +112,141 @@ def heading_twist(q: np.ndarray) -> np.ndarray:
     return rot.canonical(rot.normalize(t))
 
 
+def finite_samples(acc: np.ndarray) -> np.ndarray:
+    """``[..., S]``: which accelerometer samples of ``acc [..., S, 3]`` are finite (NaN, ±inf: missing).
+
+    The sum of the three axes is finite exactly when all three are (short of values near 1e308, far
+    beyond any accelerometer): three strided adds instead of a reduction over a length-3 axis.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):  # inf − inf is NaN: missing, as it should be
+        return np.isfinite(acc[..., 0] + acc[..., 1] + acc[..., 2])
+
+
+#: Frames per block of :func:`acceleration_features` (its temporaries stay in the cache).
+ACC_CHUNK = 2048
+#: ``e_z ⊗ q = q[..., EZ_PERM] · EZ_SIGN`` (the left product's table, :data:`.rotations_fast.LEFT_IDX`).
+EZ_PERM = np.ascontiguousarray(rf.LEFT_IDX[:, 3])
+EZ_SIGN = np.ascontiguousarray(rf.LEFT_SIGN[:, 3])
+
+
 def acceleration_features(sensor_quats: np.ndarray, acc: np.ndarray | None, valid: np.ndarray | None = None,
-                          pelvis_relative: bool = False) -> np.ndarray:
+                          pelvis_relative: bool = False, out: np.ndarray | None = None) -> np.ndarray:
     """The accelerometer block ``[F, 20]``: each sensor's specific force in the pelvis-heading frame in g
     (``rotate(h⁻¹ ⊗ q_sensor, f) / g``, ``h`` the pelvis sensor's heading twist), then one flag per sensor.
 
-    ``sensor_quats [F, 5, 4]`` (gaps already filled), ``acc [F, 5, 3]`` m/s² in the sensor frames (NaN:
-    missing or saturated; None: none at all), ``valid [F, 5]`` the orientations' validity (a sample whose
-    orientation is missing counts as missing). Heading only, not the full pelvis rotation, so a yawed
-    body gives the same numbers while gravity and the pelvis tilt stay visible. Missing samples read as
-    :data:`ACC_AT_REST` with flag 0. ``pelvis_relative`` recordings have no world frame: the limb
-    quaternions are used as they are.
+    ``sensor_quats [F, 5, 4]`` (unit, gaps already filled), ``acc [F, 5, 3]`` m/s² in the sensor frames
+    (NaN or inf: missing or saturated; None: none at all), ``valid [F, 5]`` the orientations' validity (a
+    sample whose orientation is missing counts as missing). Heading only, not the full pelvis rotation,
+    so a yawed body gives the same numbers while gravity and the pelvis tilt stay visible. Missing
+    samples read as :data:`ACC_AT_REST` with flag 0. ``pelvis_relative`` recordings have no world frame:
+    the limb quaternions are used as they are. ``out``: an ``[F, 20]`` array (or view, any float type) to
+    fill, e.g. the network input's columns.
+
+    The one definition for the whole take (:func:`window_features`) and the live step
+    (:class:`.network_stream.NetworkStream`): a single complete frame takes the few-call matrix form
+    (:func:`_acc_one_frame`), everything else blocks of :data:`ACC_CHUNK` frames on component planes
+    (:func:`_acc_planes`); the two agree to rounding (a test pins them).
     """
     q = np.asarray(sensor_quats, dtype=float)
     f, n = q.shape[:2]
-    out = np.empty((f, 4 * n))
+    if out is None:
+        out = np.empty((f, 4 * n))
     if acc is None:
         out[:, :3 * n] = np.tile(ACC_AT_REST, n)
         out[:, 3 * n:] = 0.0
         return out
     a = np.asarray(acc, dtype=float)
-    ok = np.isfinite(a).all(-1)
-    if valid is not None:
-        ok &= np.asarray(valid, bool)
-    v = rot.rotate(q, np.where(ok[..., None], a, 0.0))  # the world specific force
-    v *= 1.0 / G_M_S2
-    if not pelvis_relative:  # Rz(−ψ) with the heading twist h = (w, 0, 0, z) / |·| of the pelvis (heading_twist)
-        w, z = q[:, 0, 0], q[:, 0, 3]
-        nn = w * w + z * z
-        flat = nn < 1e-12  # no defined heading (a half turn about a horizontal axis): identity, as normalize gives
-        inv = 1.0 / np.where(flat, 1.0, nn)
-        c = np.where(flat, 1.0, (w * w - z * z) * inv)[:, None]
-        sn = np.where(flat, 0.0, 2.0 * w * z * inv)[:, None]
-        vx = v[..., 0].copy()
-        v[..., 0] = c * vx + sn * v[..., 1]
-        v[..., 1] = c * v[..., 1] - sn * vx
-    out[:, :3 * n] = np.where(ok[..., None], v, ACC_AT_REST).reshape(f, 3 * n)
-    out[:, 3 * n:] = ok
+    if f == 1 and not pelvis_relative and _acc_one_frame(q[0], a[0], None if valid is None else valid[0], out[0]):
+        return out
+    for s in range(0, f, ACC_CHUNK):
+        e = min(f, s + ACC_CHUNK)
+        _acc_planes(q[s:e], a[s:e], None if valid is None else np.asarray(valid[s:e], bool), pelvis_relative, out[s:e])
     return out
+
+
+def _heading_cos_sin(w: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(cos ψ, sin ψ) / g`` of the heading twist ``h = (w, 0, 0, z) / |·|`` (``Rz(−ψ)`` removes it):
+    ``cos ψ = (w² − z²) / n``, ``sin ψ = 2wz / n``; identity where ``n`` vanishes (a half turn about a
+    horizontal axis has no heading, as :func:`heading_twist`'s normalisation gives)."""
+    nn = w * w + z * z
+    flat = nn < 1e-12
+    if flat.any():
+        w, z, nn = np.where(flat, 1.0, w), np.where(flat, 0.0, z), np.where(flat, 1.0, nn)
+    inv = (1.0 / G_M_S2) / nn
+    return (w * w - z * z) * inv, 2.0 * w * z * inv
+
+
+def _acc_planes(q: np.ndarray, a: np.ndarray, valid: np.ndarray | None, pelvis_relative: bool, out: np.ndarray) -> None:
+    """One block of :func:`acceleration_features` into ``out [C, 20]``: the rotation ``v = a + w t + u × t``,
+    ``t = 2 u × a``, on ``[C, 5]`` component planes, then ``Rz(−ψ) / g`` on the x, y planes."""
+    n = q.shape[1]
+    ok = finite_samples(a)
+    if valid is not None:
+        ok &= valid
+    complete = bool(ok.all())
+    if not complete:
+        a = np.where(ok[..., None], a, 0.0)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    tx = y * az
+    tx -= z * ay
+    tx *= 2.0
+    ty = z * ax
+    ty -= x * az
+    ty *= 2.0
+    tz = x * ay
+    tz -= y * ax
+    tz *= 2.0
+    vx = w * tx
+    vx += ax
+    vx += y * tz
+    vx -= z * ty
+    vy = w * ty
+    vy += ay
+    vy += z * tx
+    vy -= x * tz
+    vz = w * tz
+    vz += az
+    vz += x * ty
+    vz -= y * tx
+    if pelvis_relative:
+        c, s = 1.0 / G_M_S2, 0.0
+    else:
+        c, s = _heading_cos_sin(q[:, :1, 0], q[:, :1, 3])
+    out[:, 0:3 * n:3] = c * vx + s * vy
+    out[:, 1:3 * n:3] = c * vy - s * vx
+    vz *= 1.0 / G_M_S2
+    out[:, 2:3 * n:3] = vz
+    if not complete:
+        for k in range(3):  # the three axes of the missing samples (a loop over axes, not frames)
+            col = out[:, k:3 * n:3]
+            col[~ok] = ACC_AT_REST[k]
+    out[:, 3 * n:] = ok
+
+
+# One frame's rotation matrices as a quadratic form of q (the tables of :mod:`.rotations_fast`), in few
+# numpy calls (the live step's features): the flat (q qᵀ) of 5 quaternions [5, 4] as two [5, 16] gathers,
+# ``to_matrix(q).reshape(5, 9) = q.take(OUTER_I) · q.take(OUTER_J) @ MATRIX_FROM_OUTER + MAT_ONE5``.
+OUTER_I = np.arange(5)[:, None] * 4 + np.repeat(np.arange(4), 4)
+OUTER_J = np.arange(5)[:, None] * 4 + np.tile(np.arange(4), 4)
+MAT_ONE5 = np.tile(rf.MATRIX_CONST, (5, 1))
+
+
+def _acc_one_frame(q: np.ndarray, a: np.ndarray, valid: np.ndarray | None, out: np.ndarray) -> bool:
+    """:func:`acceleration_features` of one frame with every sample present into ``out [20]`` in a dozen
+    numpy calls (a live step): the sensors' rotation matrices take the readings to the world, then
+    ``Rz(−ψ) / g``. False (nothing written) when a sample is missing or the heading is undefined."""
+    w, z = float(q[0, 0]), float(q[0, 3])
+    nn = w * w + z * z
+    if nn < 1e-12 or (valid is not None and not all(valid)) or not np.isfinite(a).all():
+        return False
+    c, s = (w * w - z * z) / nn, 2.0 * w * z / nn
+    mats = np.add(np.multiply(q.take(OUTER_I), q.take(OUTER_J)) @ rf.MATRIX_FROM_OUTER, MAT_ONE5)
+    world = np.matmul(mats.reshape(5, 3, 3), a[:, :, None])[..., 0]
+    heading = np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))) * (1.0 / G_M_S2)  # (Rz(−ψ) f)ᵀ = fᵀ Rz(ψ)
+    out[:15] = (world @ heading).reshape(15)
+    out[15:] = 1.0
+    return True
 
 
 def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, pelvis_relative: bool = False,
@@ -187,7 +284,7 @@ def window_features(sensor_quats: np.ndarray, valid: np.ndarray, config: dict, p
     if grav:
         x[:, d1 * len(lags):d1 * len(lags) + 3] = [0.0, 0.0, 1.0] if pelvis_relative else gravity_in_pelvis(sq[:, 0])
     if n_acc:
-        x[:, x.shape[1] - n_acc:] = acceleration_features(sq, acc, valid, pelvis_relative)
+        acceleration_features(sq, acc, valid, pelvis_relative, out=x[:, x.shape[1] - n_acc:])
     return (x, ok, rel) if with_limbs else (x, ok)
 
 

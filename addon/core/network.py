@@ -178,7 +178,7 @@ def acceleration_coverage(acc: np.ndarray | None, n_sensors: int = len(body.SENS
     (None: none), and which samples are missing (NaN: dropped out or saturated)."""
     if acc is None:
         return np.zeros(n_sensors, bool), np.ones((0, n_sensors), bool)
-    missing = ~np.isfinite(np.asarray(acc, dtype=float)).all(-1)
+    missing = ~features.finite_samples(np.asarray(acc, dtype=float))
     return ~missing.all(0), missing
 
 

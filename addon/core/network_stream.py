@@ -10,16 +10,11 @@ import numpy as np
 from . import body, features
 from . import rotations as rot
 from . import rotations_fast as rf
-from .accelerometers import G_M_S2
 from .network_session import NetworkSession
 
 # One frame's features in a few numpy calls (live mode): ``conj(p) ⊗ l = L(p̄) · l`` and a rotation
-# matrix as a quadratic form of q (the tables of :mod:`.rotations_fast`).
-# Gathers that replace broadcasting (a same-shape operation is the cheaper numpy call):
-# the flat (q qᵀ) of 5 quaternions [5, 4] as two [5, 16] takes, the diagonal ones for 5 matrices.
-_OUTER_I = np.arange(5)[:, None] * 4 + np.repeat(np.arange(4), 4)
-_OUTER_J = np.arange(5)[:, None] * 4 + np.tile(np.arange(4), 4)
-_MAT_ONE5 = np.tile(rf.MATRIX_CONST, (5, 1))
+# matrix as a quadratic form of q (:data:`.features.OUTER_I` and the tables of :mod:`.rotations_fast`).
+_OUTER_I, _OUTER_J, _MAT_ONE5 = features.OUTER_I, features.OUTER_J, features.MAT_ONE5
 
 
 class _BoundRun:
@@ -159,32 +154,13 @@ class NetworkStream:
                 x[g:g + 3] = (0.0, 0.0, 1.0)
             else:  # R(p)ᵀ·z, the third row of R(p)
                 x[g:g + 3] = mats[4, 6:] if self._fast else features.gravity_in_pelvis(q[0])
-        if self._acc:
-            self._acc_features(q, acc, vl, x[x.shape[0] - self._n_acc:])
+        if self._acc:  # the offline function itself (one frame: its few-call form)
+            features.acceleration_features(q[None], None if acc is None else np.asarray(acc, dtype=float)[None],
+                                           (vl,), self.pelvis_relative, out=self._bound.x[:, x.shape[0] - self._n_acc:])
         y, lv, qs = self._bound.run()
         out = self._decode(y, qs, rel)
         var = self.session.variance(lv, 1) if self.variance else None
         return out, (None if var is None else var[0]), ok
-
-    def _acc_features(self, q: np.ndarray, acc: np.ndarray | None, vl: list[bool], dst: np.ndarray) -> None:
-        """:func:`features.acceleration_features` of one frame into ``dst [20]``, the same numbers in fewer calls
-        when every sample is there: the sensors' rotation matrices (the quadratic form above) take the
-        readings to the world, then the pelvis heading's inverse, a rotation about Z by −ψ with
-        ``h = (w, 0, 0, z) / |·|`` of the pelvis: ``cos ψ = (w² − z²) / n``, ``sin ψ = 2wz / n``."""
-        a = None if acc is None else np.asarray(acc, dtype=float)
-        w, z = float(q[0, 0]), float(q[0, 3])
-        n = w * w + z * z
-        if a is None or self.pelvis_relative or n < 1e-12 or not all(vl) or not np.isfinite(a).all():
-            dst[:] = features.acceleration_features(q[None], None if a is None else a[None], np.asarray(vl)[None],
-                                                    self.pelvis_relative)[0]
-            return
-        c, s = (w * w - z * z) / n, 2.0 * w * z / n
-        mats = np.add(np.multiply(q.take(_OUTER_I), q.take(_OUTER_J)) @ rf.MATRIX_FROM_OUTER, _MAT_ONE5)
-        world = np.matmul(mats.reshape(5, 3, 3), a[:, :, None])[..., 0]
-        # (Rz(−ψ) f)ᵀ = fᵀ Rz(ψ), over g
-        heading = np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))) * (1.0 / G_M_S2)
-        dst[:15] = (world @ heading).reshape(15)
-        dst[15:] = 1.0
 
     def _decode(self, y: np.ndarray, qs: np.ndarray | None, rel: np.ndarray) -> np.ndarray:
         """:meth:`.NetworkSession.decode` of one frame → ``[23, 4]``, the same numbers in fewer numpy calls.
