@@ -158,6 +158,29 @@ def property_channels(obj: bpy.types.Object, props: dict[str, np.ndarray]) -> Ch
     return ChannelSet(paths, np.asarray(rows, dtype=float).reshape(len(rows), -1))
 
 
+def _consecutive_integers(frames: np.ndarray) -> bool:
+    f = np.asarray(frames, dtype=float)
+    return bool(np.all(f == np.round(f)) and np.all(np.diff(f) == 1.0))
+
+
+def _write_samples(fc, co: np.ndarray) -> None:
+    """Fill ``fc`` with the samples ``co [n, 2]`` (consecutive integer frames). Blender makes samples only
+    from keys (``convert_to_samples``): two keys at the ends give the n samples, then overwritten in bulk, so
+    no curve ever holds n keyframes. A curve that already has these frames as samples is refilled in place."""
+    n = co.shape[0]
+    sp = fc.sampled_points
+    if len(sp) == n and len(fc.keyframe_points) == 0 and sp[0].co[0] == co[0, 0]:
+        sp.foreach_set("co", co.ravel())
+        return
+    kp = fc.keyframe_points
+    kp.clear()
+    ends = co[[0, -1]] if n > 1 else co[:1]
+    kp.add(len(ends))
+    kp.foreach_set("co", ends.ravel())
+    fc.convert_to_samples(int(co[0, 0]), int(co[-1, 0]) + 1)  # the end frame is excluded
+    fc.sampled_points.foreach_set("co", co.ravel())
+
+
 def _action_for(obj: bpy.types.Object, new_action: bool, name: str | None) -> bpy.types.Action:
     ad = obj.animation_data
     if not new_action and ad is not None and ad.action is not None:
@@ -174,9 +197,8 @@ def write(
 
     Reuses the assigned action (refilling existing curves in place) unless ``new_action``.
     ``remove_others`` drops the slot's other F-curves. ``handles`` also writes flat Bézier
-    handles (linear keys ignore them; ~1.5× the cost). ``samples``: each curve is converted to
-    F-curve samples right after it is filled (integer ``frames``), so no more than one curve's keys
-    exist at a time. Touches the object's animation data and that action only. Returns the action.
+    handles (linear keys ignore them; ~1.5× the cost). ``samples``: the curves hold F-curve samples
+    instead of keys (:func:`_write_samples`; consecutive integer ``frames``, else keys). Touches the object's animation data and that action only. Returns the action.
     """
     action = _action_for(obj, new_action, action_name)
     ch = compat.assign(obj, action)
@@ -190,33 +212,37 @@ def write(
         h_left[:, 0] -= third
         h_right[:, 0] += third
     values = channels.values.astype(np.float32, copy=False)
+    samples = samples and n > 0 and _consecutive_integers(frames)
     wanted = set()
     total = len(channels.paths)
     for c, (path, index, group) in enumerate(channels.paths):
         wanted.add((path, index))
         fc = ch.ensure(path, index, group)
-        if is_sampled(fc):  # keys added to a sampled curve would sit beside its samples: start afresh
-            ch.remove(fc)
-            fc = ch.new(path, index, group)
-        kp = fc.keyframe_points
-        if len(kp) != n:
-            kp.clear()
-            kp.add(n)
         co[:, 1] = values[c]
-        kp.foreach_set("co", co.ravel())
-        kp.foreach_set("interpolation", interp)
-        if handles:
-            h_left[:, 1] = h_right[:, 1] = co[:, 1]
-            kp.foreach_set("handle_left", h_left.ravel())
-            kp.foreach_set("handle_right", h_right.ravel())
-        if samples and n:
-            fc.convert_to_samples(int(round(frames[0])), int(round(frames[-1])) + 1)  # end excluded
+        if samples:
+            _write_samples(fc, co)
+        else:
+            if is_sampled(fc):  # keys added to a sampled curve would sit beside its samples: start afresh
+                ch.remove(fc)
+                fc = ch.new(path, index, group)
+            kp = fc.keyframe_points
+            if len(kp) != n:
+                kp.clear()
+                kp.add(n)
+            kp.foreach_set("co", co.ravel())
+            kp.foreach_set("interpolation", interp)
+            if handles:
+                h_left[:, 1] = h_right[:, 1] = co[:, 1]
+                kp.foreach_set("handle_left", h_left.ravel())
+                kp.foreach_set("handle_right", h_right.ravel())
         if progress is not None and (c % 16 == 15 or c == total - 1):
             progress((c + 1) / total)
     if remove_others:
         for fc in [fc for fc in ch.fcurves if (fc.data_path, fc.array_index) not in wanted]:
             ch.remove(fc)
     obj.update_tag()
+    if samples:  # a bulk write of samples sends no update: the evaluated copy of the action must be refreshed
+        action.update_tag()
     return action
 
 

@@ -161,6 +161,12 @@ def test_samples_pose_the_same_and_back_to_keys(scene):
         mw = np.array(ev.matrix_world)
         heads = np.array([tuple(ev.pose.bones[n].head) for n in body.SEGMENTS]) @ mw[:3, :3].T + mw[:3, 3]
         assert np.allclose(heads, body.forward_kinematics(quats[k], off, root[k]), atol=1e-5)
+    quats2, root2 = random_take(40, seed=6)  # re-smoothing refills the samples in place: the pose follows
+    bake.bake_pose(obj, quats2, root2, frame_start=3, samples=True)
+    ev = evaluated(obj, 3 + 21)
+    mw = np.array(ev.matrix_world)
+    heads = np.array([tuple(ev.pose.bones[n].head) for n in body.SEGMENTS]) @ mw[:3, :3].T + mw[:3, 3]
+    assert np.allclose(heads, body.forward_kinematics(quats2[21], off, root2[21]), atol=1e-5)
     bake.bake_pose(obj, quats, root, frame_start=3)
     assert not any(bake.is_sampled(fc) for fc in compat.channels(obj).fcurves)
     assert all(len(fc.keyframe_points) == 40 for fc in compat.channels(obj).fcurves)
