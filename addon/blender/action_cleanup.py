@@ -151,6 +151,9 @@ def _curve_problem(fc, ad) -> str | None:
     if any(not m.mute for m in fc.modifiers):
         return "its F-curves have modifiers (they would apply on top of the smoothed keys)"
     if len(fc.keyframe_points) == 0:
+        if len(fc.sampled_points):
+            return ("its rotation curves are baked samples, not keys (Graph Editor > Channel > Samples to Keys "
+                    "first; a SparsePose take re-smooths from its panel)")
         return "its rotation curves have no keys"
     if ad.drivers.find(fc.data_path, index=fc.array_index) is not None:
         return "its rotation is driven by a driver"

@@ -191,7 +191,7 @@ def test_only_selected_bones(scene):
 
 
 def test_skips_are_reported_and_nothing_half_written(scene):
-    obj = make_rig(n_bones=6)
+    obj = make_rig(n_bones=7)
     ch = compat.channels(obj)
     pbs = obj.pose.bones
     ch.find(ac._path("b0", "rotation_quaternion"), 1).lock = True
@@ -202,13 +202,14 @@ def test_skips_are_reported_and_nothing_half_written(scene):
     for k in range(4):
         ch.remove(ch.find(ac._path("b4", "rotation_quaternion"), k))  # no rotation curves
     ch.find(ac._path("b5", "rotation_quaternion"), 0).modifiers.new("NOISE")
+    ch.find(ac._path("b6", "rotation_quaternion"), 2).convert_to_samples(1, 61)  # baked samples, not keys
     out = ac.smooth_object(obj, only_selected=False)
     assert not out.ok and "Nothing smoothed" in out.error and len(bpy.data.actions) == 1
     reasons = " | ".join(out.skipped)
     for words in ("locked", "only 3 of its 4", "another rotation mode", "constraint (COPY_ROTATION)",
-                  "no rotation curves", "modifiers"):
+                  "no rotation curves", "modifiers", "Samples to Keys"):
         assert words in reasons, words
-    assert sum(len(v) for v in out.skipped.values()) == 6
+    assert sum(len(v) for v in out.skipped.values()) == 7
     assert bpy.ops.sparsepose.smooth_action() == {"CANCELLED"}
 
 
