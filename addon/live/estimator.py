@@ -20,7 +20,8 @@ from ..core import rotations_fast as rf
 
 class Estimator(Protocol):
     """``step(sensor_quats [5, 4] calibrated global, valid [5]) -> (quats [23, 4] global, ok)``; an
-    estimator whose ``takes_acceleration`` is True also reads ``step(..., acc=[5, 3])`` (m/s², sensor frames)."""
+    estimator whose ``takes_acceleration`` is True also reads ``step(..., acc=[5, 3])`` (m/s², calibrated
+    sensor frames, NaN missing; None: none this sample)."""
 
     fps: float
     kind: str
@@ -29,33 +30,58 @@ class Estimator(Protocol):
 
 
 class LiveResampler:
-    """Device-time frames → samples on a uniform grid at ``fps`` (slerp; invalid if a neighbour is)."""
+    """Device-time frames → samples on a uniform grid at ``fps`` (slerp; invalid if a neighbour is).
+
+    The grid is :func:`..core.take.grid`'s: ``t_first + k / fps``, a sample within a thousandth of a
+    frame past the newest frame still counts (device clocks in whole µs), so a live stream and its
+    recording resampled by :func:`..core.take.resample` give the same samples.
+    """
+
+    #: A grid sample this many frames past the newest frame time is emitted (take.grid's rule).
+    SLACK_FRAMES = 1e-3
 
     def __init__(self, fps: float):
         self.dt = 1.0 / float(fps)
-        self._prev: tuple[float, np.ndarray, np.ndarray] | None = None
-        self._next_t: float | None = None
+        self._prev: tuple | None = None
+        self._start = 0.0
+        self._k = 0
 
-    def push(self, t: float, quats: np.ndarray, valid: np.ndarray) -> list[tuple[float, np.ndarray, np.ndarray]]:
-        """Grid samples ``(t, quats [5, 4], valid [5])`` up to device time ``t``."""
+    def push(self, t: float, quats: np.ndarray, valid: np.ndarray, acc: np.ndarray | None = None
+             ) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray | None]]:
+        """Grid samples ``(t, quats [5, 4], valid [5], acc [5, 3] | None)`` up to device time ``t``.
+
+        ``acc``: the frame's accelerometers (NaN missing; None: none). They are interpolated linearly, as
+        :func:`..core.take.resample` does for a recording (NaN spreads to the samples next to it; a
+        frame without acceleration next to one with it counts as all NaN) and are NaN where the sample
+        is invalid; None when neither neighbour has any.
+        """
         out = []
-        if self._prev is None:
-            self._prev = (t, quats, valid)
-            self._next_t = t + self.dt
-            return [(t, quats, valid)]
-        t0, q0, v0 = self._prev
+        if self._prev is None or (t > self._prev[0] and t - self._prev[0] > 2.0):
+            # the first frame, or a long silence: restart the grid rather than interpolate over it
+            self._prev = (t, quats, valid, acc)
+            self._start, self._k = t, 1
+            return [(t, quats, valid, acc)]
+        t0, q0, v0, a0 = self._prev
         if t <= t0:
             return out
-        if t - t0 > 2.0:  # a long silence: restart the grid rather than interpolate over it
-            self._prev = (t, quats, valid)
-            self._next_t = t + self.dt
-            return [(t, quats, valid)]
-        while self._next_t <= t + 1e-9:
-            w = (self._next_t - t0) / (t - t0)
-            out.append((self._next_t, rot.slerp(q0, quats, w), v0 & valid))
-            self._next_t += self.dt
-        self._prev = (t, quats, valid)
+        edge = t + self.SLACK_FRAMES * self.dt
+        while (tk := self._start + self._k * self.dt) <= edge:
+            w = min((tk - t0) / (t - t0), 1.0)
+            v = v0 & valid
+            out.append((tk, rot.slerp(q0, quats, w), v, _lerp_acc(a0, acc, w, v)))
+            self._k += 1
+        self._prev = (t, quats, valid, acc)
         return out
+
+
+def _lerp_acc(a0: np.ndarray | None, a1: np.ndarray | None, w: float, valid: np.ndarray) -> np.ndarray | None:
+    """``a0 + (a1 − a0)·w`` (:meth:`..core.take.SampleMap.linear`'s formula), NaN where not ``valid``;
+    a missing side (None) reads as NaN, None when both are."""
+    if a0 is None and a1 is None:
+        return None
+    if a0 is None or a1 is None:
+        return np.full((len(valid), 3), np.nan)
+    return np.where(valid[:, None], a0 + (a1 - a0) * w, np.nan)
 
 
 class SensorOnlyEstimator:
@@ -96,6 +122,9 @@ class NetworkEstimator:
             raise ValueError(f"live smoothing must be causal, one of {', '.join(modes.CAUSAL)} (got {mode!r})")
         self.fps = float(model.fps)
         self.mode = mode
+        #: the model it runs, and the strength asked for (None: the model's default), for a change of model
+        self.model = model
+        self.requested_strength = strength
         self.strength = pipeline.default_strength(model, mode) if strength is None else float(strength)
         self._net = model.stream(variance=modes.get(mode).uses_variance)
         #: the model reads the accelerometers: pass ``acc`` to :meth:`step` (missing ones enter flagged)
@@ -120,11 +149,13 @@ def make_estimator(model=None, mode: str = "kalman", strength: float | None = No
     """The network estimator when the model loads, else the sensor-only one (live mode stays usable).
 
     ``model``: a loaded ``network.Model``, a path, or None for the shipped default.
-    ``acceleration``: which sensors stream accelerometers (``[5]`` bool, e.g. from the first frames'
-    ``acc``), None when unknown: the model is then chosen as the pipeline chooses it
-    (:func:`..core.network.choose_model`: the acceleration model only when all five have one), and the
-    note says so. Returns ``(estimator, note)``; ``note`` says why it fell back or which model runs
-    ('' for the plain default). A mode that cannot run live is an error, not a fall-back.
+    ``acceleration``: which sensors stream accelerometers (``[5]`` bool); the model is then chosen as
+    the pipeline chooses it (:func:`..core.network.choose_model`: an acceleration model only when all
+    five have one, else the orientation-only default; the shipped default gives way to an installed
+    acceleration model when all five have one), and the note says so. None: not known yet, the model
+    runs as given and :class:`..session.LiveSession` chooses at the first complete frame
+    (:func:`choose_for_stream`). Returns ``(estimator, note)``; ``note`` says why it fell back or which
+    model runs ('' for the plain default). A mode that cannot run live is an error, not a fall-back.
     """
     if model is None or isinstance(model, (str, bytes)) or hasattr(model, "__fspath__"):
         from ..core.network import Model
@@ -134,11 +165,36 @@ def make_estimator(model=None, mode: str = "kalman", strength: float | None = No
         except (OSError, ValueError, ImportError, RuntimeError) as exc:  # missing/broken file, no onnxruntime
             return SensorOnlyEstimator(fps), f"network unavailable ({type(exc).__name__}: {exc}); showing sensor segments only"
     note = ""
-    if acceleration is not None or getattr(model, "takes_acceleration", False):
-        from ..core.network import choose_model
-
-        # one frame standing for the stream: finite where a sensor has an accelerometer
-        acc = None if acceleration is None else np.where(np.asarray(acceleration, bool)[None, :, None],
-                                                          np.zeros((1, len(body.SENSORS), 3)), np.nan)
-        model, note = choose_model(model, acc)
+    if acceleration is not None:
+        model, note = _choose(model, acceleration)
+    elif getattr(model, "takes_acceleration", False):
+        note = (f"acceleration model {model.path.stem}: kept if every sensor sends acceleration in the first "
+                "complete frame, else the orientation-only default runs")
     return NetworkEstimator(model, mode, strength), note
+
+
+def _choose(model, acceleration) -> tuple[object, str]:
+    """:func:`..core.network.choose_model` for a stream whose sensors ``acceleration [5]`` send accelerometers."""
+    from ..core.network import choose_model
+
+    # one frame standing for the stream: finite where a sensor has an accelerometer
+    acc = np.where(np.asarray(acceleration, bool)[None, :, None], np.zeros((1, len(body.SENSORS), 3)), np.nan)
+    return choose_model(model, acc)
+
+
+def choose_for_stream(est: Estimator, acceleration: np.ndarray) -> tuple[Estimator, str]:
+    """The estimator for a stream once its first complete frame shows which sensors send acceleration
+    (``acceleration [5]`` bool): the pipeline's choice (:func:`make_estimator`), so the live pose and
+    the recorded take's offline estimate come from the same model.
+
+    ``est`` itself when the model stays (its filter state kept), a new :class:`NetworkEstimator` with the
+    same mode and requested strength when it changes; estimators without a model (sensor-only, custom)
+    are kept. The note says which model runs and why; '' when an orientation-only model simply stays.
+    """
+    model = getattr(est, "model", None)
+    if model is None or not isinstance(est, NetworkEstimator):
+        return est, ""
+    chosen, note = _choose(model, acceleration)
+    if chosen is model:
+        return est, (note if model.takes_acceleration else "")
+    return NetworkEstimator(chosen, est.mode, est.requested_strength), note

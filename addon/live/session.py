@@ -19,11 +19,12 @@ import numpy as np
 
 from ..core import body
 from ..core import rotations as rot
+from ..core.features import finite_samples
 from ..core.grounding import RootStep
 from ..core.take import Take, add_note
 from .assembler import Frame, FrameAssembler, frame_from_packet
 from .calibration import Calibration, calibrate
-from .estimator import Estimator, LiveResampler, make_estimator
+from .estimator import Estimator, LiveResampler, choose_for_stream, make_estimator
 from .recording import Recorder
 from .worker import PortConfig, PortStatus, PortWorker
 
@@ -73,6 +74,10 @@ class SessionStatus:
     step_ms_p99: float | None = None
     #: why the journal is behind (a full disk), '' when it is not; the recording in memory goes on
     journal_error: str = ""
+    #: which model runs and whether it reads the accelerometers (the choice at the first complete frame,
+    #: :func:`.estimator.choose_for_stream`), with the samples that reached it without acceleration; ''
+    #: when no acceleration model is involved
+    acceleration: str = ""
     extra: dict = field(default_factory=dict)
 
     def lines(self) -> list[str]:
@@ -81,7 +86,8 @@ class SessionStatus:
                 + (f", recording {self.recorded_frames} frames → {self.journal}" if self.recording else ""))
         warn = [f"journal not written ({self.journal_error}): the recording is kept in memory, retrying"] \
             if self.journal_error else []
-        return [head] + [p.line() for p in self.ports] + ([self.note] if self.note else []) + warn
+        acc = [self.acceleration] if self.acceleration and self.acceleration != self.note else []
+        return [head] + [p.line() for p in self.ports] + ([self.note] if self.note else []) + acc + warn
 
 
 class _Calibrating:
@@ -97,7 +103,13 @@ class LiveSession:
 
     ports: one :class:`PortConfig` per port (Xbus: one per sensor with its ``segment``; line
     protocol: a single port). estimator: an :class:`Estimator` (default: :func:`make_estimator`
-    with ``model``/``mode``/``strength``, falling back to sensor segments only). queue_size: results
+    with ``model``/``mode``/``strength``, falling back to sensor segments only). Acceleration: at the
+    first frame with every sensor valid, the network estimator's model is chosen as the pipeline
+    chooses it (:func:`.estimator.choose_for_stream`): an acceleration model runs only when every
+    sensor sends acceleration in that frame, else the orientation-only default does (the status note
+    says which and why); an acceleration model then gets each sample's calibrated accelerometers, on
+    the model's grid like the orientations, and samples without one enter flagged as missing (counted
+    in the status). queue_size: results
     kept for :meth:`drain` (oldest dropped). opener: replaces pyserial (tests). pelvis: False for a rig
     without a pelvis sensor (the pelvis is then held at identity and the take is pelvis-relative);
     None: Xbus decides by the ports' segments, the line protocol assumes one. root: ``contacts``
@@ -173,6 +185,11 @@ class LiveSession:
         self._resampler = LiveResampler(estimator.fps)
         self._last_segment = rot.identity((N,))
         self._acc_seen = False  # some frame carried acceleration: recordings get the acceleration columns
+        self._acc_chosen = False  # the model was chosen for the stream's accelerometers (first complete frame)
+        self._acc_note = (note or "acceleration model: chosen at the first complete frame") \
+            if getattr(estimator, "takes_acceleration", False) else ""
+        self._acc_samples = 0     # samples an acceleration model read, and those lacking some acceleration
+        self._acc_missing = 0
         self._heading_request = False
         self._clock_counts: list[tuple[int, int]] = [(0, 0)] * len(ports)
         self.error = ""
@@ -241,11 +258,17 @@ class LiveSession:
         self._heading_request = True
 
     def start_recording(self, path: str | Path | None = None, meta: dict | None = None) -> Path | None:
-        """Start keeping frames (and journaling them to ``path``, a CSV). Returns the journal path."""
+        """Start keeping frames (and journaling them to ``path``, a CSV). Returns the journal path.
+
+        The recording carries acceleration columns when a frame before it carried acceleration, or, before
+        the first frame, when the estimator reads acceleration (empty cells when the frames have none).
+        """
         info = {"protocol": self.protocol, "ports": [p.port for p in self.ports],
                 "segments": [p.segment for p in self.ports], "rate_hz": self.rate_hz,
                 "estimator": self.estimator.kind, **(meta or {})}
-        rec = Recorder(path, self.calibration.to_dict(), info, acceleration=self._acc_seen)
+        # acceleration columns when a frame carried acceleration, or before any frame when an acceleration model runs
+        with_acc = self._acc_seen or (self._frames == 0 and bool(getattr(self.estimator, "takes_acceleration", False)))
+        rec = Recorder(path, self.calibration.to_dict(), info, acceleration=with_acc)
         self._clock_counts = self._clock_faults()
         with self._lock:
             old, self._recorder = self._recorder, rec
@@ -307,7 +330,15 @@ class LiveSession:
             late_samples=self._assembler.late, incomplete_frames=self._assembler.incomplete,
             step_ms_p99=1000.0 * float(np.percentile(steps, 99)) if steps else None,
             journal_error="" if rec is None or rec.journal is None else rec.journal.error,
+            acceleration=self._acceleration_status(),
         )
+
+    def _acceleration_status(self) -> str:
+        """The model choice's note and, for an acceleration model, the samples it read without acceleration."""
+        if not getattr(self.estimator, "takes_acceleration", False) or not self._acc_samples:
+            return self._acc_note
+        return (f"{self._acc_note}; {self._acc_missing} of {self._acc_samples} samples lacked some acceleration "
+                "(entered flagged as missing)")
 
     # ------------------------------------------------------------------ pipeline thread
     def _run(self) -> None:
@@ -350,6 +381,28 @@ class LiveSession:
             except queue.Empty:
                 return
 
+    def feed(self, frame: Frame) -> None:
+        """Process one assembled frame in the caller's thread, as the pipeline thread does (replaying
+        frames without ports, tests); not while the session is running."""
+        if self.running:
+            raise RuntimeError("feed() runs the pipeline in the caller's thread: stop the session first")
+        self._frame(frame)
+
+    def _choose_model(self, v: np.ndarray, acc: np.ndarray | None) -> None:
+        """At the first frame with every sensor valid: the model for the sensors that send acceleration."""
+        if self._acc_chosen or not v.all():
+            return
+        self._acc_chosen = True
+        has = np.zeros(N, bool) if acc is None else finite_samples(acc)
+        est, note = choose_for_stream(self.estimator, has)
+        if est is not self.estimator:
+            if est.fps != self.estimator.fps:
+                self._resampler = LiveResampler(est.fps)
+                self._root = RootStep(self._root.offsets_m, est.fps)
+            self.estimator = est
+        if note:
+            self._acc_note = self.note = note
+
     def _frame(self, f: Frame) -> None:
         self._frames += 1
         q, v = f.quats, f.valid.copy()
@@ -380,9 +433,14 @@ class LiveSession:
             rec = self._recorder
             if rec is not None:
                 rec.add(f.time_s, seg, v, acc)
-        for t, sq, sv in self._resampler.push(f.time_s, seg, v):
+        self._choose_model(v, acc)
+        with_acc = bool(getattr(self.estimator, "takes_acceleration", False))
+        for t, sq, sv, sa in self._resampler.push(f.time_s, seg, v, acc):
+            if with_acc:
+                self._acc_samples += 1
+                self._acc_missing += sa is None or not finite_samples(sa)[sv].all()
             t0 = time.perf_counter()
-            quats, ok = self.estimator.step(sq, sv)
+            quats, ok = self.estimator.step(sq, sv, sa) if with_acc else self.estimator.step(sq, sv)
             root_m, contacts = self._root.step(quats, ok)
             if self.root_mode == "in_place":
                 root_m[:2] = 0.0
