@@ -5,11 +5,15 @@
     .venv/bin/python scripts/benchmark.py --json bench.json --quick    # shorter soak and batch, no hour_file
     .venv/bin/python scripts/benchmark.py --json bench.json --markdown docs/results.md  # also its section there
     .venv/bin/python scripts/benchmark.py --from-json bench.json --markdown docs/results.md  # no new run
+    .venv/bin/python scripts/benchmark.py --json accel.json --only accel [--accel-model M.onnx]  # one section
 
 Sections: offline (one-hour take from tiled real data: network, Kalman, RTS, whole pipeline vs a
 per-frame Python loop), live (per-sample network + filter step vs the loop), bake (bulk F-curves
 vs keyframe_insert), live_soak (five simulated Xbus ports at 240 Hz), batch (takes/s, 1 vs 2 jobs),
-hour_file (a one-hour BVH through convert.py and the import operator: wall time, peak memory; not with --quick).
+hour_file (a one-hour BVH through convert.py and the import operator: wall time, peak memory; not with --quick),
+accel (an orientation + acceleration model: the offline pipeline on a one-hour recording with accelerometers
+and the live step, beside the orientation-only default and the loops, scripts/bench/accel_bench.py;
+--accel-model picks the model, default the installed one, else a stand-in with the same layers).
 Targets live here, as ratios and budgets; nothing here is a timed test.
 """
 from __future__ import annotations
@@ -248,6 +252,10 @@ def markdown(out: dict) -> str:
         from scripts.bench import hour_file_bench
 
         rows += hour_file_bench.markdown_rows(hf, out.get("targets"))
+    if (ac := section("accel")) is not None:
+        from scripts.bench import accel_bench
+
+        rows += accel_bench.markdown_rows(ac, out.get("targets"))
     lines = ["| what | SparsePose | straightforward baseline (same run) | target | met? |", "|---|---|---|---|---|"]
     lines += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
     return "\n".join(lines)
@@ -272,8 +280,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", type=Path, default=None, help="write the results here (required unless --from-json)")
     p.add_argument("--quick", action="store_true", help="a 10 s soak and a smaller batch set")
-    p.add_argument("--skip", nargs="*", default=[], choices=["offline", "live", "live_decode", "bake", "live_soak", "batch", "cleanup",
-                                                              "retarget", "hour_file"])
+    names = ["offline", "live", "live_decode", "bake", "live_soak", "batch", "cleanup", "retarget", "hour_file", "accel"]
+    p.add_argument("--skip", nargs="*", default=[], choices=names)
+    p.add_argument("--only", nargs="*", default=None, choices=names, help="run only these sections, e.g. --only accel")
+    p.add_argument("--accel-model", type=Path, default=None, metavar="ONNX",
+                   help="the acceleration model of the accel section (default: installed, else a stand-in)")
     p.add_argument("--markdown", type=Path, default=None, metavar="FILE",
                    help="also print the speed table and rewrite this run's section of FILE (e.g. docs/results.md)")
     p.add_argument("--from-json", type=Path, default=None, metavar="JSON",
@@ -293,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
                  "machine": {"cpus": os.cpu_count(), "python": ".".join(map(str, sys.version_info[:2]))}}
 
     def section(name, fn):
-        if name in args.skip:
+        if name in args.skip or (args.only is not None and name not in args.only):
             return
         t0 = time.time()
         print(f"[{name}] ...", flush=True)
@@ -356,6 +367,13 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.quick:  # ~6 min: two sizes, each through convert.py and the operator
         section("hour_file", hour_file)
+
+    def accel():
+        from scripts.bench import accel_bench
+
+        return accel_bench.bench_accel(args.accel_model)
+
+    section("accel", accel)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.json.with_suffix(".tmp")
     tmp.write_text(json.dumps(out, indent=1))
