@@ -219,8 +219,10 @@ def bvh_motion(bvh: BvhFile, needed: set[str] | None = None) -> SourceMotion:
     joints = bvh.joints
     n_frames = bvh.data.shape[0]
     n = len(joints)
-    g_rot = np.empty((n_frames, n, 4))
-    g_pos = np.empty((n_frames, n, 3))
+    # [F, J, ·] views of joint-major memory: each joint's frames are contiguous, so the per-joint writes
+    # below stream instead of striding across every joint of the rig (CC_Base: 99)
+    g_rot = np.empty((n, n_frames, 4)).transpose(1, 0, 2)
+    g_pos = np.empty((n, n_frames, 3)).transpose(1, 0, 2)
     rest = np.zeros((n, 3))
     active = np.ones(n, bool)
     if needed is not None:
