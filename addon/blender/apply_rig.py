@@ -315,31 +315,24 @@ def _chain(follows: list[int], b: int):
 class LiveRig:
     """``target`` driven one pose at a time (live mode) with the same plan and maths as :func:`apply`.
 
-    The plan is computed once (here); :meth:`write` then costs the basis product and one ``foreach_get`` /
-    ``foreach_set`` per rotation property in use, in each bone's own rotation mode. While it runs the rig is
-    held as the maths assumes (:class:`_Probe`: its action detached, Rigify's switches at FK, every pose bone
-    at rest except the driven ones); :meth:`stop` restores its action, switches and pose. Rest pose, rolls,
-    constraints and bind are never written.
+    The plan and every per-bone constant are computed once (here): a frame is then the basis as one bilinear
+    kernel (:meth:`.rig_map.RigSolver.kernel`), each rotation mode's values in a few array ops for all its
+    bones (:class:`.rig_map.RotationModes`), one ``foreach_get`` / ``foreach_set`` per rotation property in
+    use (the unmapped bones' values read back unchanged; a property few bones of a large rig use is set bone
+    by bone, :data:`BULK_RATIO`) and the root mover's location (whose write tags the pose for the depsgraph). While it runs the rig is held as the maths assumes (:class:`_Probe`: its action
+    detached, Rigify's switches at FK, every pose bone at rest except the driven ones); :meth:`stop` restores
+    its action, switches and pose. Rest pose, rolls, constraints and bind are never written.
     """
 
     def __init__(self, target: bpy.types.Object, offsets_m: np.ndarray, mapping=None):
         if target is None or target.type != "ARMATURE" or armature.is_sparsepose_armature(target):
             raise TakeError("the live rig must be a character armature SparsePose did not create")
         self.plan = plan(target, offsets_m, mapping)
-        names = target.pose.bones.keys()
-        pose_index = np.array([names.index(b) for b in self.plan.bones], dtype=int)
-        self._groups: list[tuple[str, int, list[tuple[str, np.ndarray, np.ndarray]]]] = []
-        for prop, width, kinds in (("rotation_quaternion", 4, ("QUATERNION",)), ("rotation_axis_angle", 4, ("AXIS_ANGLE",)),
-                                   ("rotation_euler", 3, tuple(sorted(set(self.plan.modes) - {"QUATERNION", "AXIS_ANGLE"})))):
-            parts = []
-            for kind in kinds:
-                rows = np.array([i for i, md in enumerate(self.plan.modes) if md == kind], dtype=int)
-                if len(rows):
-                    parts.append((kind, rows, pose_index[rows]))
-            if parts:
-                self._groups.append((prop, width, parts))
-        self._flat = {prop: np.empty(len(names) * width, dtype=np.float32) for prop, width, _ in self._groups}
-        self._mover = target.pose.bones[self.plan.mover] if self.plan.mover else None
+        self._kernel = self.plan.solver.kernel()
+        self._modes = rig_map.RotationModes(self.plan.modes)
+        self._x = rot.identity((body.N_SEGMENTS + 1,))  # the frame's orientations, then the identity
+        self._writes = pose_writes(target, self.plan.bones, self._modes.props)
+        self._mover = self.plan.mover
         self._root = self.plan.root_affine()
         self._held = _Probe(target, self.plan.bones, self.plan.mapping.props).__enter__()
 
@@ -349,32 +342,77 @@ class LiveRig:
 
     def write(self, quats: np.ndarray, root_m: np.ndarray | None = None) -> None:
         """Pose the rig from core segment orientations ``quats [23, 4]`` and the root ``root_m [3]`` (metres)."""
-        from ..core.action_smoothing import quat_to_euler
-
-        basis = self.plan.basis(quats)  # [B, 4]
-        bones = self.plan.target.pose.bones
-        for prop, width, parts in self._groups:
-            flat = self._flat[prop]
-            bones.foreach_get(prop, flat)
-            view = flat.reshape(-1, width)
-            for kind, rows, at in parts:
-                if kind == "QUATERNION":
-                    view[at] = basis[rows]
-                elif kind == "AXIS_ANGLE":
-                    view[at] = bake.rotation_channels([""] * len(rows), [kind] * len(rows),
-                                                      basis[None, rows]).values[:, 0].reshape(-1, 4)
-                else:
-                    view[at] = quat_to_euler(basis[rows], kind)
-            bones.foreach_set(prop, flat)
+        self._x[:body.N_SEGMENTS] = quats
+        target = self.plan.target
+        write_rotations(target.pose.bones, self._writes, self._modes(self._kernel(self._x)))
         if root_m is not None and self._mover is not None:
-            self._mover.location = self._root[0] @ np.asarray(root_m, float) + self._root[1]
-        self.plan.target.update_tag()
+            loc, off = self._root
+            target.pose.bones[self._mover].location = loc @ root_m + off  # an RNA write: tags the pose
+        else:
+            target.update_tag(refresh={"DATA"})
 
     def stop(self) -> None:
         """Give the rig back as it was (action, switches, pose)."""
         if self._held is not None:
             held, self._held = self._held, None
             held.__exit__(None, None, None)
+
+
+#: A property used by ``rows`` bones of a rig of ``n`` pose bones is written bone by bone when ``rows ·
+#: BULK_RATIO < n``. Measured on a generated Rigify rig (706 pose bones) between depsgraph evaluations, as
+#: live runs: one RNA write ~10 µs (the first of a frame ~50 µs: it tags the pose), a ``foreach_get`` +
+#: ``foreach_set`` over every pose bone ~0.3 ms (~0.4 µs a bone); its 18 quaternion bones bone by bone
+#: took the rig's whole write from p50 0.74 to 0.48 ms.
+BULK_RATIO = 25
+
+
+@dataclass
+class PoseWrite:
+    """One rotation property written: in bulk, its ``foreach`` buffer ``flat`` (float32, every pose bone), the
+    ``view [bones, width]`` of it, the pose-bone rows ``at`` it sets and ``whole`` when they are every bone
+    (nothing to read back first); else (``flat`` None) bone by bone, the pose bones ``names``."""
+
+    prop: str
+    flat: np.ndarray | None
+    view: np.ndarray | None
+    at: np.ndarray
+    whole: bool
+    names: list
+
+
+def pose_writes(obj: bpy.types.Object, bones: list[str], props) -> list[PoseWrite]:
+    """The :class:`PoseWrite` of each ``(property, width, rows)`` of :attr:`.rig_map.RotationModes.props`;
+    ``rows`` index ``bones`` (pose-bone names of ``obj``). Bulk unless few of the rig's bones use it
+    (:data:`BULK_RATIO`)."""
+    names = obj.pose.bones.keys()
+    index = np.array([names.index(b) for b in bones], dtype=int)
+    out = []
+    for prop, width, rows in props:
+        at = index[rows]
+        sub = [bones[r] for r in rows]
+        if len(rows) * BULK_RATIO < len(names):
+            out.append(PoseWrite(prop, None, None, at, False, sub))
+            continue
+        flat = np.zeros(len(names) * width, dtype=np.float32)
+        out.append(PoseWrite(prop, flat, flat.reshape(-1, width), at, len(set(at.tolist())) == len(names), sub))
+    return out
+
+
+def write_rotations(pose_bones, writes: list[PoseWrite], values: list[np.ndarray]) -> None:
+    """Set each :class:`PoseWrite`'s bones to ``values`` (one array per write), keeping every other bone's value.
+
+    A bulk write does not tag the depsgraph: the caller tags (an RNA write such as the root's location, or
+    ``update_tag``).
+    """
+    for w, vals in zip(writes, values):
+        if w.flat is None:
+            for name, v in zip(w.names, vals.tolist()):
+                setattr(pose_bones[name], w.prop, v)
+            continue
+        if not w.whole:
+            pose_bones.foreach_get(w.prop, w.flat)
+        w.view[w.at] = vals
+        pose_bones.foreach_set(w.prop, w.flat)
 
 
 # ----------------------------------------------------------------------------- the editable mapping

@@ -115,6 +115,7 @@ def rotation_channels(bones: Sequence[str], modes: Sequence[str], basis: np.ndar
     an Euler order → ``rotation_euler`` (3, continuous in time: no flips, no wraps).
     """
     from ..core.action_smoothing import euler_sequence
+    from ..core.rig_map import axis_angle
 
     basis = np.asarray(basis, dtype=float)
     paths, rows = [], []
@@ -123,10 +124,7 @@ def rotation_channels(bones: Sequence[str], modes: Sequence[str], basis: np.ndar
         if mode == "QUATERNION":
             prop, vals = "rotation_quaternion", q.T
         elif mode == "AXIS_ANGLE":
-            angle = 2.0 * np.arccos(np.clip(q[:, 0], -1.0, 1.0))
-            axis = q[:, 1:] / np.maximum(np.linalg.norm(q[:, 1:], axis=1, keepdims=True), 1e-12)
-            axis[np.linalg.norm(q[:, 1:], axis=1) < 1e-12] = (0.0, 1.0, 0.0)
-            prop, vals = "rotation_axis_angle", np.concatenate((angle[None], axis.T), axis=0)
+            prop, vals = "rotation_axis_angle", axis_angle(q).T
         else:
             prop, vals = "rotation_euler", euler_sequence(q, mode).T
         paths += [(f'pose.bones["{name}"].{prop}', k, name) for k in range(len(vals))]

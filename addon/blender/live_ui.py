@@ -14,6 +14,7 @@ device time), runs the pipeline (RTS by default) and bakes it as a new armature 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
@@ -22,7 +23,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 
 from ..core import body
-from . import armature, bake, modes, preferences, state
+from . import armature, modes, preferences, state
 
 LIVE_NAME = "SparsePose_Live"
 TIMER_S = 1.0 / 60.0
@@ -36,7 +37,8 @@ PROTOCOL_ITEMS = (
 
 #: The running session and what the timer writes to (module state: a session is not a Blender datum);
 #: ``rig``: the character rig driven beside the live armature (:class:`.apply_rig.LiveRig`), or None.
-_state: dict = {"session": None, "target": "", "journal": None, "note": "", "rig": None}
+#: ``plain``: the live armature's per-frame constants (:func:`plain_pose`).
+_state: dict = {"session": None, "target": "", "journal": None, "note": "", "rig": None, "plain": None}
 
 
 # ----------------------------------------------------------------------------- properties
@@ -91,24 +93,76 @@ def session():
     return _state["session"]
 
 
+@dataclass
+class _PlainPose:
+    """The live armature's per-frame constants, from its rest pose read once (:func:`plain_pose`).
+
+    ``kernel`` gives the 23 bases in one op (``B_i = R_i⁻¹ · G_p⁻¹ · G_i · R_i``, as :func:`.bake.to_basis`);
+    ``write`` the bulk ``rotation_quaternion`` write; ``pelvis`` the Pelvis pose bone's name with its location
+    ``loc @ root + off``; ``rest`` the ``matrix_local`` values they came from (a changed rest pose is re-read).
+    """
+
+    key: tuple
+    rest: np.ndarray
+    kernel: object
+    write: object
+    x: np.ndarray
+    loc: np.ndarray
+    off: np.ndarray
+    pelvis: str = "Pelvis"
+
+
+def _matrix_local(obj: bpy.types.Object, out: np.ndarray | None = None) -> np.ndarray:
+    bones = obj.data.bones
+    out = np.empty(len(bones) * 16, dtype=np.float32) if out is None or out.size != len(bones) * 16 else out
+    bones.foreach_get("matrix_local", out)
+    return out
+
+
+def plain_pose(obj: bpy.types.Object) -> _PlainPose:
+    """``obj``'s :class:`_PlainPose`: the one kept in the module state while ``obj`` and its rest pose are the
+    same (one bulk read of the 23 ``matrix_local`` per frame checks it), else built afresh."""
+    from ..core import rig_map
+    from ..core import rotations as rot
+    from . import apply_rig
+
+    key = (obj.as_pointer(), obj.data.as_pointer(), len(obj.pose.bones))
+    cached = _state.get("plain")
+    if cached is not None and cached.key == key and np.array_equal(_matrix_local(obj, _state["plain_buf"]),
+                                                                     cached.rest):
+        return cached
+    rest, heads = armature.rest_pose(obj)
+    parents = np.array(body.PARENTS)
+    kernel = rig_map.QuatKernel.build(rot.conjugate(rest), np.where(parents >= 0, parents, body.N_SEGMENTS),
+                                      np.arange(body.N_SEGMENTS), rest)
+    write = apply_rig.pose_writes(obj, list(armature.BONE_NAMES), [("rotation_quaternion", 4, np.arange(body.N_SEGMENTS))])
+    loc = rot.to_matrix(rot.conjugate(rest[0]))
+    built = _PlainPose(key, _matrix_local(obj), kernel, write, rot.identity((body.N_SEGMENTS + 1,)), loc,
+                       -loc @ heads[0], armature.BONE_NAMES[0])
+    _state.update(plain=built, plain_buf=built.rest.copy())
+    return built
+
+
 def apply_pose(obj: bpy.types.Object, quats: np.ndarray, root_m: np.ndarray | None = None,
                contacts: np.ndarray | None = None) -> None:
     """Write global segment orientations ``quats [23, 4]`` (core frame) to ``obj``'s pose bones, in bulk;
-    ``root_m [3]`` to the Pelvis bone's location and ``contacts [2]`` to ``contact_left/right``."""
-    rest, heads = armature.rest_pose(obj)
-    basis = bake.to_basis(rest, np.asarray(quats, dtype=float)[None])[0]
-    if root_m is not None:
-        obj.pose.bones["Pelvis"].location = bake.root_location(rest, heads, np.asarray(root_m, float)[None])[0]
-    if contacts is not None:
-        obj[state.PROP_CONTACT_LEFT], obj[state.PROP_CONTACT_RIGHT] = (float(c) for c in contacts)
+    ``root_m [3]`` to the Pelvis bone's location and ``contacts [2]`` to ``contact_left/right``.
+
+    The constants come from :func:`plain_pose` (kept between frames); a frame is one kernel op, one
+    ``foreach_set`` and the Pelvis location (an RNA write, which tags the pose; ``update_tag`` without a root).
+    """
+    from . import apply_rig
+
+    p = plain_pose(obj)
+    p.x[:body.N_SEGMENTS] = quats
     bones = obj.pose.bones
-    flat = np.empty(len(bones) * 4, dtype=np.float32)
-    bones.foreach_get("rotation_quaternion", flat)
-    flat = flat.reshape(-1, 4)
-    names = bones.keys()
-    flat[[names.index(n) for n in armature.BONE_NAMES]] = basis
-    bones.foreach_set("rotation_quaternion", flat.ravel())
-    obj.update_tag()
+    apply_rig.write_rotations(bones, p.write, [p.kernel(p.x)])
+    if contacts is not None:
+        obj[state.PROP_CONTACT_LEFT], obj[state.PROP_CONTACT_RIGHT] = float(contacts[0]), float(contacts[1])
+    if root_m is not None:
+        bones[p.pelvis].location = p.loc @ root_m + p.off
+    else:
+        obj.update_tag(refresh={"DATA"})
 
 
 def tick():
@@ -596,4 +650,4 @@ def unregister() -> None:
     for cls in reversed(CLASSES):
         if getattr(cls, "is_registered", False):
             bpy.utils.unregister_class(cls)
-    _state.update(session=None, target="", journal=None, note="", rig=None)
+    _state.update(session=None, target="", journal=None, note="", rig=None, plain=None)

@@ -229,6 +229,150 @@ class RigSolver:
         return rot.normalize(rot.multiply(rot.conjugate(parent), q))
 
 
+    def kernel(self) -> "QuatKernel":
+        """:meth:`basis` of one frame as one :class:`QuatKernel` (live): ``x [24, 4]``, the 23 orientations then
+        the identity. ``conj(M)·M`` cancels between a bone and the one it follows, so each basis is
+        ``parent_const⁻¹ · post_d⁻¹ · x_{s_d}⁻¹ · x_s · post`` (a follower of ``d``) or
+        ``parent_const⁻¹ · M · x_s · post``."""
+        n = len(self.segs)
+        lead = self.follows >= 0
+        d = np.maximum(self.follows, 0)
+        pre = rot.multiply(rot.conjugate(self.parent_const),
+                           np.where(lead[:, None], rot.conjugate(self.post[d]), self.m[None]))
+        a = np.where(lead, self.segs[d], body.N_SEGMENTS)
+        return QuatKernel.build(pre, a, self.segs, self.post, normalized=True) if n else QuatKernel.empty()
+
+
+@dataclass
+class QuatKernel:
+    """``out_b = pre_b ⊗ x_{a_b}⁻¹ ⊗ x_{c_b} ⊗ post_b`` for the rows ``x [N, 4]`` of one frame, in three array ops.
+
+    The product is bilinear in ``(x_a, x_c)`` (conjugation is linear), so it is one matrix ``W_b [4, 16]``
+    applied to their outer product; ``W`` holds the constants ``pre`` and ``post``. The sign is the
+    product's own (the same as multiplying it out). ``normalized``: the rows divided by their norm.
+    """
+
+    a: np.ndarray
+    c: np.ndarray
+    w: np.ndarray
+    normalized: bool = False
+
+    @classmethod
+    def build(cls, pre: np.ndarray, a: Sequence[int], c: Sequence[int], post: np.ndarray,
+              normalized: bool = False) -> "QuatKernel":
+        """``pre``, ``post [B, 4]`` constants; ``a``, ``c [B]`` row indices into the frame's ``x``."""
+        e = np.eye(4)
+        unit = rot.multiply(rot.conjugate(e)[:, None], e[None])  # [j, k, 4]: e_j⁻¹ ⊗ e_k
+        pre, post = np.asarray(pre, float), np.asarray(post, float)
+        full = rot.multiply(rot.multiply(pre[:, None, None], unit[None]), post[:, None, None])  # [B, j, k, 4]
+        w = np.ascontiguousarray(full.reshape(len(pre), 16, 4).transpose(0, 2, 1))
+        return cls(np.asarray(a, int), np.asarray(c, int), w, normalized)
+
+    @classmethod
+    def empty(cls) -> "QuatKernel":
+        return cls(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 4, 16)))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``[B, 4]`` for one frame's rows ``x [N, 4]``."""
+        outer = (x[self.a][:, :, None] * x[self.c][:, None, :]).reshape(-1, 16, 1)
+        out = np.matmul(self.w, outer)[..., 0]
+        if self.normalized:
+            out /= np.sqrt(np.einsum("bi,bi->b", out, out))[:, None]
+        return out
+
+
+def _hom_matrix(q: np.ndarray) -> np.ndarray:
+    """``[..., 3, 3]``: the rotation matrix of ``q`` times ``|q|²`` (every entry a quadratic form in ``q``)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([np.stack([w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z], -1)], -2)
+
+
+#: ``_FORMS[i, j, r, c]``: the symmetric form ``F`` of matrix entry ``(r, c)`` (``m_rc = qᵀ F q``), by polarisation.
+_E = np.eye(4)
+_FORMS = (_hom_matrix(_E[:, None] + _E[None]) - _hom_matrix(_E)[:, None] - _hom_matrix(_E)[None]) / 2.0
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+
+
+class EulerRows:
+    """Unit quaternions ``[n, 4]`` → Blender Euler angles ``[n, 3]`` (x, y, z), each row in its own ``orders[r]``
+    (``XYZ`` … ``ZYX``, Blender's: the first axis applied first), in a handful of array ops for all rows.
+
+    The principal angles of :func:`.action_smoothing.quat_to_euler` (middle angle within ±90°); rows at
+    gimbal lock go through that function.
+    """
+
+    def __init__(self, orders: Sequence[str]):
+        self.orders = list(orders)
+        n = len(self.orders)
+        ijk = np.array([[_AXIS[ax] for ax in o.upper()[::-1]] for o in self.orders], int).reshape(n, 3)
+        i, j, k = ijk.T
+        s = np.where((j - i) % 3 == 1, 1.0, -1.0)
+        # the five entries read: s·m_ik (sine of the middle angle), −s·m_jk, m_kk, −s·m_ij, m_ii
+        entries = [(i, k, s), (j, k, -s), (k, k, np.ones(n)), (i, j, -s), (i, i, np.ones(n))]
+        forms = np.stack([_FORMS[:, :, r, c].transpose(2, 0, 1) * g[:, None, None] for r, c, g in entries], 1)
+        self._forms = forms.reshape(n, 5, 16)
+        rows = np.arange(n) * 3
+        self._at = (rows + i, rows + j, rows + k)
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        n = len(self.orders)
+        outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16, 1)
+        e = np.matmul(self._forms, outer)[..., 0]  # [n, 5]
+        sb = np.clip(e[:, 0], -1.0, 1.0)
+        out = np.empty(n * 3)
+        out[self._at[0]] = np.arctan2(e[:, 1], e[:, 2])
+        out[self._at[1]] = np.arcsin(sb)
+        out[self._at[2]] = np.arctan2(e[:, 3], e[:, 4])
+        out = out.reshape(n, 3)
+        lock = 1.0 - sb * sb < 1e-13
+        if lock.any():
+            from .action_smoothing import quat_to_euler
+
+            for r in np.flatnonzero(lock):
+                out[r] = quat_to_euler(q[r], self.orders[r])
+        return out
+
+
+class RotationModes:
+    """One frame's pose-bone rotations ``[B, 4]`` (quaternions) as the values of each rotation property in use,
+    every bone in its own rotation mode (``QUATERNION``, ``AXIS_ANGLE``, an Euler order).
+
+    :attr:`props`: ``(property, width, rows)`` in a fixed order; calling gives one ``[len(rows), width]`` array
+    per entry (live writes each with one ``foreach_set``).
+    """
+
+    def __init__(self, modes: Sequence[str]):
+        modes = list(modes)
+        pick = {"rotation_quaternion": [r for r, m in enumerate(modes) if m == "QUATERNION"],
+                "rotation_axis_angle": [r for r, m in enumerate(modes) if m == "AXIS_ANGLE"],
+                "rotation_euler": [r for r, m in enumerate(modes) if m not in ("QUATERNION", "AXIS_ANGLE")]}
+        widths = {"rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3}
+        self.props = [(p, widths[p], np.array(rows, int)) for p, rows in pick.items() if rows]
+        self._euler = EulerRows([modes[r] for r in pick["rotation_euler"]]) if pick["rotation_euler"] else None
+
+    def __call__(self, basis: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for prop, _, rows in self.props:
+            q = basis[rows]
+            if prop == "rotation_quaternion":
+                out.append(q)
+            elif prop == "rotation_euler":
+                out.append(self._euler(q))
+            else:
+                out.append(axis_angle(q))
+        return out
+
+
+def axis_angle(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``[n, 4]`` → Blender ``rotation_axis_angle`` ``[n, 4]`` (angle, axis; the Y axis at no turn)."""
+    v = q[:, 1:]
+    norm = np.linalg.norm(v, axis=1)
+    axis = np.where((norm > 1e-12)[:, None], v / np.maximum(norm, 1e-12)[:, None], np.array([0.0, 1.0, 0.0]))
+    return np.concatenate((2.0 * np.arccos(np.clip(q[:, :1], -1.0, 1.0)), axis), axis=1)
+
+
 def solve(quats: np.ndarray, segs: Sequence[int], m: np.ndarray, align: np.ndarray, rest_rot: np.ndarray,
           follows: Sequence[int], parent_rest: np.ndarray) -> np.ndarray:
     """Pose-bone basis rotations ``[F, S, 4]`` of the mapped bones, sign-continuous in time (module docstring).

@@ -64,8 +64,8 @@ def bench_live_apply(n_frames: int = 2000, warmup: int = 50) -> dict:
         sys.path.insert(0, str(ROOT))
     import time
 
+    import bpy  # first: it puts Blender's own modules (addon_utils) on the path
     import addon_utils
-    import bpy
     import numpy as np
 
     import addon

@@ -9,7 +9,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon.blender import armature, live_ui  # noqa: E402
+from addon.blender import armature, bake, live_ui  # noqa: E402
 from addon.core import body  # noqa: E402
 from scripts.devkit import synthetic  # noqa: E402
 from addon.core import rotations as rot  # noqa: E402
@@ -90,7 +90,7 @@ def test_tick_applies_only_the_newest_pose(scene):
     finally:
         live_ui._state.update(session=None, target="")
     rest, _ = armature.rest_pose(obj)
-    want = live_ui.bake.to_basis(rest, newest[None])[0]
+    want = bake.to_basis(rest, newest[None])[0]
     got = np.array([obj.pose.bones[n].rotation_quaternion[:] for n in armature.BONE_NAMES])
     np.testing.assert_allclose(got, want, atol=1e-6)
     # the evaluated pose: every bone's armature-space rotation is G_i · R_i
