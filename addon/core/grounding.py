@@ -245,6 +245,43 @@ def solve(quats: np.ndarray, offsets_m: np.ndarray, fps: float, valid: np.ndarra
     return Grounding(root, contacts)
 
 
+def lock_steps(points: np.ndarray, root_step: np.ndarray, fps: float, leg_m: float) -> Grounding:
+    """Foot lock of an animation that already travels: its root's horizontal steps with planted feet pinned.
+
+    ``points [F, 2, 2, 3]``: the sole points (as :func:`sole_points`: left/right × heel/ball) relative to the
+    pelvis, world axes, metres; ``root_step [F, 2]``: the pelvis's own horizontal displacement from the frame
+    before (row 0 ignored). The contacts are :func:`solve`'s, from the pose alone: the animation's own root is
+    what may slide, so it cannot tell a planted foot (on three real walks with a ~0.5 m/s slide added, contacts
+    from the own root's speed left 0.21-0.27 m/s of foot skate, these 0.07-0.08: tests). Each frame
+    the root moves by ``c · Δr_contacts + (1 − c) · Δr_own`` with ``c = min(1, p_left + p_right)``: while a
+    foot is planted it stays where it is (as :func:`solve`), in flight or without support (sitting, lying) the
+    animation's own travel is kept. Returns the new path as ``root_m [F, 3]`` (x, y from the first frame's
+    origin, z = 0: the height is not changed) and the contacts.
+    """
+    pts = np.asarray(points, dtype=float)
+    own = np.asarray(root_step, dtype=float)[..., :2].copy()
+    n = pts.shape[0]
+    if n == 0:
+        return Grounding(np.zeros((0, 3)), np.zeros((0, 2)))
+    own[0] = 0.0
+    p_h, support, a = _height_terms(pts, leg_m)
+    d = np.zeros_like(pts)
+    d[1:] = pts[1:] - pts[:-1]
+    foot_step = a[..., 0, None] * d[..., 0, :2] + a[..., 1, None] * d[..., 1, :2]
+    # the planted foot as :func:`solve` finds it (from the pose alone: the animation's own root may slide)
+    first = _step_displacement(foot_step, p_h / (p_h[..., :1] + p_h[..., 1:]))
+    recent = np.zeros_like(first)
+    recent[1:] = _recent_mean(first, recent_frames(fps))[:-1]
+    _, w = _planted(p_h, _recent_mean(_world_speed(foot_step, recent, fps), speed_frames(fps)))
+    contacts = _planted(p_h, _world_speed(foot_step, _step_displacement(foot_step, w), fps))[0] * support
+    c = np.minimum(1.0, contacts.sum(axis=-1, keepdims=True))
+    step = c * _step_displacement(foot_step, w) + (1.0 - c) * own
+    step[0] = 0.0
+    root = np.zeros((n, 3))
+    np.cumsum(step, axis=0, out=root[:, :2])
+    return Grounding(root, contacts)
+
+
 def _logistic(x: float) -> float:
     return 0.5 * (1.0 + math.tanh(0.5 * x))
 

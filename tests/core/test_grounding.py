@@ -163,3 +163,53 @@ def test_real_walks_on_their_own_pose(shared_data):
         assert s["foot_skate_m_s"] < 1.5 * own["foot_skate_m_s"], f
         assert s["root_drift_m_per_m"] < drift_max, f
         assert s["floor_penetration_m"] == 0.0
+
+
+# ----------------------------------------------------------------------------- foot lock (issue 16)
+
+LOCK_TAKES = ("cmu_bvh/3dsmax_friendly/131_02.bvh", "cmu_iclone/002/002_01.bvh", "cmu_iclone/006/006_01.bvh")
+
+
+def _locked(q, o, root, fps):
+    step = np.zeros((len(q), 2))
+    step[1:] = np.diff(root[:, :2], axis=0)
+    g = grounding.lock_steps(grounding.sole_points(q, o), step, fps, grounding.leg_length(o))
+    out = root.copy()
+    out[:, :2] = root[0, :2] + g.root_m[:, :2]
+    return out, g
+
+
+@pytest.mark.parametrize("name", LOCK_TAKES)
+def test_foot_lock_removes_a_slide_on_real_walks(shared_data, name):
+    """A real walk whose root slides (0.1 m and 0.06 m sines, ~0.5 m/s): planted feet stop sliding, the
+    travel stays the walk's, the height is untouched."""
+    from addon.core import readers
+
+    t = readers.read_take(shared_data / name)
+    q, r, o, fps = t.segment_quats, t.root_pos_m, t.offsets(), t.fps
+    s = np.arange(len(q)) / fps
+    slid = r.copy()
+    slid[:, 0] += 0.10 * np.sin(2 * np.pi * 0.8 * s)
+    slid[:, 1] += 0.06 * np.sin(2 * np.pi * 1.3 * s + 1.0)
+    planted = metrics.planted_frames(q, o, r, fps)
+    before = metrics.foot_skate(q, o, slid, planted, fps)
+    own = metrics.foot_skate(q, o, r, planted, fps)
+    locked, g = _locked(q, o, slid, fps)
+    after = metrics.foot_skate(q, o, locked, planted, fps)
+    assert before > 0.4
+    assert after < 0.25 * before and after < 1.1 * own
+    assert abs(_path(locked) - _path(r)) < 0.2 * _path(r)
+    assert g.contacts.min() >= 0.0 and g.contacts.max() <= 1.0
+    np.testing.assert_array_equal(locked[:, 2], slid[:, 2])
+
+
+def test_foot_lock_keeps_the_animations_travel_in_flight():
+    """Without support (the feet far from the floor below the pelvis: lying, flying) the own travel is kept."""
+    walk = synthetic.walking_take(3.0)
+    q, o = walk.segment_quats, walk.offsets()
+    pts = grounding.sole_points(q, o) * 0.4  # legs pulled up: the lowest sole point ~0.4 leg lengths below
+    own = np.zeros((len(q), 2))
+    own[1:, 0] = 0.02
+    g = grounding.lock_steps(pts, own, FPS, grounding.leg_length(o))
+    np.testing.assert_allclose(g.root_m[:, 0], 0.02 * np.arange(len(q)), atol=1e-9)
+    assert g.contacts.max() == 0.0
