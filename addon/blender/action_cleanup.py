@@ -1,7 +1,8 @@
 """Clean up any armature's action: the SO(3) filter / RTS smoother on its bone rotation curves.
 
 ``bpy.ops.sparsepose.smooth_action(mode='rts', strength=0.5, only_selected=True, keys='KEEP',
-frame_range='SCENE', root_location=False, despike=True)`` on the active armature (headless too):
+frame_range='SCENE', root_location=False, despike=True, foot_lock=False)`` on the active armature (headless
+too):
 
 1. read (never write) the assigned action's rotation curves of the chosen bones, sampled on the
    frame grid of the range (:func:`addon.core.action_smoothing.evaluate_curve`, bulk ``foreach_get``);
@@ -12,6 +13,8 @@ frame_range='SCENE', root_location=False, despike=True)`` on the active armature
    the original stays untouched (kept with a fake user). *Toggle* shows one or the other, *Apply*
    keeps the smoothed one (the original stays available), *Discard* goes back and deletes the copy.
    Smoothing again while a preview is shown starts from the original, so slider changes never add up.
+4. optionally (``foot_lock``) pin the planted feet of a rig whose legs map to the body model by moving
+   its root bone (:mod:`.foot_lock`; the root's location is then keyed on every frame of the range).
 
 Keys: ``KEEP`` re-evaluates the smoothed rotation at each existing key (subframe keys by slerp; the
 handles of free/aligned/vector keys move with their key, automatic ones are recomputed);
@@ -423,10 +426,13 @@ def _check_object(obj) -> str | None:
 
 def smooth_object(obj, *, mode: str = acs.DEFAULT_MODE, strength: float = acs.DEFAULT_STRENGTH,
                   only_selected: bool = True, keys: str = "KEEP", frame_range: str = "SCENE",
-                  root_location: bool = False, despike: bool = True, in_place: bool = False, scene=None) -> Outcome:
+                  root_location: bool = False, despike: bool = True, in_place: bool = False,
+                  foot_lock: bool = False, scene=None) -> Outcome:
     """Smooth ``obj``'s action into a preview copy (module docstring), or with ``in_place`` into the
-    action itself (no copy: faster on long takes; Undo restores it). Never raises for bad input:
-    the reason is in ``Outcome.error``; on failure nothing is left changed."""
+    action itself (no copy: faster on long takes; Undo restores it). ``foot_lock``: then pin the planted
+    feet of a rig that maps to the body model by moving its root (:mod:`.foot_lock`; a rig it cannot lock
+    is said in the notes, the smoothing still applies). Never raises for bad input: the reason is in
+    ``Outcome.error``; on failure nothing is left changed."""
     t0 = time.perf_counter()
     out = Outcome()
     scene = scene or bpy.context.scene
@@ -468,6 +474,7 @@ def smooth_object(obj, *, mode: str = acs.DEFAULT_MODE, strength: float = acs.DE
             raise _Nothing("no bone with rotation curves to smooth")
         out.timings["read"] = time.perf_counter() - t0
         results = _compute(jobs, grid, fps, mode, strength, despike)
+        locked = _foot_lock(obj, by_path, results, grid, fps, out) if foot_lock else None
         out.timings["smooth"] = time.perf_counter() - t0 - out.timings["read"]
     except _Nothing as exc:
         if source is not shown:
@@ -501,6 +508,12 @@ def smooth_object(obj, *, mode: str = acs.DEFAULT_MODE, strength: float = acs.DE
                 else:
                     written += _write_keep(cc, lo, hi, lambda f, r=r: r.values(f, lo))
             out.smoothed.append(job.name)
+        if locked is not None:
+            lk, base = locked
+            for k in range(3):
+                fc = ch.ensure(_path(lk.mover, "location"), k, lk.mover)
+                written += _write_bake(_Curve(fc, read_keys(fc)), grid, base[:, k] + lk.delta[:, k])
+            out.notes.append(lk.note())
         if copy is not None:
             copy[LINK_ORIGINAL] = source
             source[LINK_SMOOTHED] = copy
@@ -519,6 +532,38 @@ def smooth_object(obj, *, mode: str = acs.DEFAULT_MODE, strength: float = acs.DE
     if out.ok:
         out.timings["write"] = out.seconds - out.timings["read"] - out.timings["smooth"]
     return out
+
+
+def _foot_lock(obj, by_path: dict, results: list[list["_Smoothed"]], grid: np.ndarray, fps: float, out: Outcome):
+    """``(Locked, the mover's location on the grid [F, 3])`` over the smoothed result, or None (said in the notes)."""
+    from ..core.take import TakeError
+    from . import foot_lock
+
+    ad = obj.animation_data
+    done = {(r.curve.fc.data_path, r.curve.fc.array_index): r.grid for res in results for r in res}
+
+    def value_of(path: str, index: int, default: float) -> np.ndarray:
+        if (path, index) in done:
+            return done[(path, index)]
+        fc = by_path.get((path, index))
+        if fc is None or len(fc.keyframe_points) == 0 or fc.mute:
+            return np.full(grid.shape, float(default))
+        return _grid_values(fc, read_keys(fc), grid)
+
+    try:
+        lk = foot_lock.lock(obj, value_of, grid.shape[0], fps)
+        path = _path(lk.mover, "location")
+        for k in range(3):
+            fc = by_path.get((path, k))
+            problem = _curve_problem(fc, ad) if fc is not None and len(fc.keyframe_points) else None
+            if problem:
+                raise TakeError(f"foot lock: the location of '{lk.mover}': {problem}")
+        pb = obj.pose.bones[lk.mover]
+        base = np.stack([value_of(path, k, pb.location[k]) for k in range(3)], axis=-1)
+    except TakeError as exc:
+        out.notes.append(f"{exc}: feet not locked")
+        return None
+    return lk, base
 
 
 class _Nothing(Exception):
@@ -614,6 +659,9 @@ class SPARSEPOSE_OT_smooth_action(bpy.types.Operator):
     in_place: bpy.props.BoolProperty(name="In Place", default=False,
                                      description="Write into the action itself instead of a preview copy "
                                                  "(faster on long takes; Undo restores it)")
+    foot_lock: bpy.props.BoolProperty(name="Foot Lock", default=False,
+                                      description="Pin planted feet by moving the root (rigs whose legs map to the "
+                                                  "body model; the root's location is keyed on every frame)")
 
     @classmethod
     def poll(cls, context):
@@ -623,7 +671,8 @@ class SPARSEPOSE_OT_smooth_action(bpy.types.Operator):
         obj = _active_armature(context)
         out = smooth_object(obj, mode=self.mode, strength=self.strength, only_selected=self.only_selected,
                             keys=self.keys, frame_range=self.frame_range, root_location=self.root_location,
-                            despike=self.despike, in_place=self.in_place, scene=context.scene)
+                            despike=self.despike, in_place=self.in_place, foot_lock=self.foot_lock,
+                            scene=context.scene)
         for line in out.notes:
             self.report({"INFO"}, line)
         for line in out.skipped_lines():
@@ -692,9 +741,11 @@ class SPARSEPOSE_PG_action_cleanup(bpy.types.PropertyGroup):
     frame_range: bpy.props.EnumProperty(name="Range", items=RANGE_ITEMS, default="SCENE")
     root_location: bpy.props.BoolProperty(name="Root Location", default=False)
     despike: bpy.props.BoolProperty(name="Remove Spikes", default=True)
+    foot_lock: bpy.props.BoolProperty(name="Foot Lock", default=False,
+                                      description="Pin planted feet by moving the root (rigs whose legs map to the body model)")
 
 
-_SETTINGS = ("mode", "strength", "only_selected", "keys", "frame_range", "root_location", "despike")
+_SETTINGS = ("mode", "strength", "only_selected", "keys", "frame_range", "root_location", "despike", "foot_lock")
 
 
 def draw_cleanup(layout, context) -> None:
@@ -714,6 +765,7 @@ def draw_cleanup(layout, context) -> None:
     row.prop(s, "only_selected", text="Selected", toggle=True)
     row.prop(s, "root_location", text="Root", toggle=True)
     row.prop(s, "despike", text="Spikes", toggle=True)
+    row.prop(s, "foot_lock", text="Feet", toggle=True)
     state = preview_state(obj)
     op = layout.operator(SPARSEPOSE_OT_smooth_action.bl_idname, icon="MOD_SMOOTH",
                          text="Update Preview" if state != "none" else "Smooth Action")

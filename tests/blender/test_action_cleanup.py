@@ -271,3 +271,9 @@ def test_clean_action_script_outputs_and_exit_codes(tmp_path, shared_data):
     assert p.returncode == 1 and "bad: FAILED" in p.stderr
     p = subprocess.run(run + [str(tmp_path / "missing.bvh")], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
+    p = subprocess.run(run + ["--foot-lock", str(shared_data / BVH)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    import json
+
+    notes = json.loads((out / "report.json").read_text())["takes"][0]["notes"]
+    assert any("foot lock: 'Hips' location keyed on every frame" in n for n in notes), notes
