@@ -7,7 +7,9 @@ runs on Blender's main thread. A persistent ``bpy.app.timers`` callback (:func:`
 (:class:`.apply_rig.LiveRig`: planned once on Connect or when the rig changes, then per frame the basis
 product and a ``foreach_set`` per rotation property; given back as it was on Disconnect). Stop turns the recording into a Take (resampled to the scene's frame rate from
 device time), runs the pipeline (RTS by default) and bakes it as a new armature through
-``importer.build`` → ``importer.bake_estimate`` → ``bake``, the one bake path.
+``importer.build`` → ``importer.bake_estimate`` → ``bake``, the one bake path; with a Character Rig set, the
+rig is given back and the take applied to it as Apply to Rig does (:func:`apply_take_to_rig`); *Drive Rig*
+drives it live again.
 
 ``register()`` / ``unregister()`` add / remove :data:`CLASSES`, ``Scene.sparsepose_live`` and the timer.
 """
@@ -23,6 +25,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 
 from ..core import body
+from ..core.take import TakeError
 from . import armature, modes, preferences, state
 
 LIVE_NAME = "SparsePose_Live"
@@ -255,7 +258,6 @@ def start_rig(context) -> None:
 
     A rig that cannot be mapped is said in the panel's note; the live armature keeps running.
     """
-    from ..core.take import TakeError
     from . import apply_rig
 
     stop_rig()
@@ -276,6 +278,36 @@ def stop_rig() -> None:
             live.stop()
         except ReferenceError:  # the rig was deleted meanwhile
             pass
+
+
+def apply_take_to_rig(context, source: bpy.types.Object) -> tuple[str, str] | None:
+    """Put the baked take ``source`` on the live settings' Character Rig with Apply to Rig's code (offline path).
+
+    Live driving of the rig is given back first (:func:`stop_rig`: its action, switches and pose as they were)
+    so :func:`.apply_rig.apply` keeps that action (fake user) and the rig shows the new one. Driving does not
+    resume by itself: its live pose would hide the take (*Drive Rig* resumes it). Returns ``(report level,
+    text)``, None without a rig. A rig that cannot take it is said, never raised: the take is already baked
+    on the SparsePose armature and journaled.
+    """
+    from . import apply_rig
+
+    rig = context.scene.sparsepose_live.rig
+    if rig is None:
+        return None
+    stop_rig()
+    name = rig.name
+    try:
+        res = apply_rig.apply(context, source, rig, mapping=apply_rig.mapping_for(context.scene, rig))
+    except Exception as exc:  # noqa: BLE001 - TakeError (a rig it cannot map) or worse: said, the take stays baked
+        why = str(exc) if isinstance(exc, TakeError) else f"{type(exc).__name__}: {exc}"
+        _state["note"] = f"{name} was not animated: {why}"
+        return "WARNING", f"the take is baked on {source.name}, but {name} was not animated: {why}"
+    act = res.action.name
+    _state["note"] = f"recording applied to {name} as {act}; press Drive Rig to drive it live again"
+    said = "".join(f"; {n}" for n in res.notes)
+    return "INFO", (f"recording applied to {name} as action {act!r} ({len(res.mapping.bones)} bones, {res.frames} "
+                    f"frames{said}); live driving of {name} stopped to show it: press Drive Rig (SparsePose Live) "
+                    "to drive it live again")
 
 
 def _model(context):
@@ -544,6 +576,31 @@ class SPARSEPOSE_OT_live_stop(bpy.types.Operator):
             self.report({"ERROR"}, f"could not bake the take ({exc}); it is saved as {journal}")
             return {"CANCELLED"}
         self.report({"INFO"}, f"{res.summary()} (journal {journal})")
+        on_rig = apply_take_to_rig(context, res.obj)
+        if on_rig is not None:
+            self.report({on_rig[0]}, on_rig[1])
+        return {"FINISHED"}
+
+
+class SPARSEPOSE_OT_live_drive_rig(bpy.types.Operator):
+    """Drive the Character Rig live again (its action is detached while driven and given back on Disconnect)"""
+
+    bl_idname = "sparsepose.live_drive_rig"
+    bl_label = "Drive Rig"
+
+    @classmethod
+    def poll(cls, context):
+        return _state["session"] is not None and context.scene.sparsepose_live.rig is not None \
+            and _state["rig"] is None
+
+    def execute(self, context):
+        start_rig(context)
+        rig = context.scene.sparsepose_live.rig
+        if _state["rig"] is None:
+            self.report({"ERROR"}, _state["note"] or f"cannot drive {rig.name}")
+            return {"CANCELLED"}
+        _state["note"] = f"driving {rig.name} live (its action is given back on Disconnect)"
+        self.report({"INFO"}, _state["note"])
         return {"FINISHED"}
 
 
@@ -586,6 +643,8 @@ class SPARSEPOSE_PT_live(bpy.types.Panel):
         side.operator(SPARSEPOSE_OT_live_remove_port.bl_idname, text="", icon="REMOVE")
         layout.prop(s, "target")
         layout.prop(s, "rig")
+        if sess is not None and s.rig is not None and _state["rig"] is None:
+            layout.operator(SPARSEPOSE_OT_live_drive_rig.bl_idname, icon="OUTLINER_OB_ARMATURE")
         row = layout.row(align=True)
         if sess is None:
             row.prop(s, "live_smoothing", text="")
@@ -632,7 +691,7 @@ CLASSES = (
     SPARSEPOSE_OT_live_refresh_ports, SPARSEPOSE_OT_live_add_port, SPARSEPOSE_OT_live_remove_port,
     SPARSEPOSE_OT_live_connect, SPARSEPOSE_OT_live_disconnect, SPARSEPOSE_OT_live_calibrate,
     SPARSEPOSE_OT_live_reset_heading, SPARSEPOSE_OT_live_record, SPARSEPOSE_OT_live_stop,
-    SPARSEPOSE_UL_live_ports, SPARSEPOSE_PT_live,
+    SPARSEPOSE_OT_live_drive_rig, SPARSEPOSE_UL_live_ports, SPARSEPOSE_PT_live,
 )
 
 

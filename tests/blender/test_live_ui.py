@@ -1,6 +1,7 @@
 """Live mode UI through the bpy module: registration, the timer writing the newest pose, a pty session end to end."""
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -245,3 +246,150 @@ def test_live_frames_drive_a_character_rig_and_give_it_back(scene, kind, request
     if kind == "rigify":
         assert rig.pose.bones[switch[0]][switch[1]] == pytest.approx(0.0)
     assert_rest_unchanged(rig, before, before_rolls)
+
+
+# ----------------------------------------------------------------------------- Stop onto the character rig
+
+def _recording_session(scene, tmp_path):
+    """A LiveSession fed frame by frame (no ports, no threads) as the panel's own, journaling to ``tmp_path``;
+    returns it with the live armature it streams onto."""
+    from addon.live.estimator import SensorOnlyEstimator
+    from addon.live.session import LiveSession
+    from addon.live.worker import PortConfig
+
+    sess = LiveSession([PortConfig("loop://", None, "line", 921600, 100.0)], estimator=SensorOnlyEstimator())
+    scene.sparsepose_live.take_folder = str(tmp_path / "takes")
+    obj = live_ui.live_target(bpy.context)
+    live_ui._state.update(session=sess, target=obj.name, journal=None, note="")
+    return sess, obj
+
+
+def _stream(sess, q, start: int = 0) -> None:
+    """Feed ``q [frames, 5, 4]`` at 100 Hz of device time, the timer callback run after each (as Blender would)."""
+    from addon.live.assembler import Frame
+
+    for k in range(len(q)):
+        sess.feed(Frame((start + k) / 100.0, q[k], np.ones(5, bool), 0.0, 0.0))
+        live_ui.tick()
+
+
+def _baked(journal):
+    """The estimate armature Stop baked from ``journal``."""
+    (obj,) = [o for o in bpy.data.objects if o.type == "ARMATURE" and o.sparsepose.role == armature.ROLE_ESTIMATE
+              and o.sparsepose.source_path == str(journal)]
+    return obj
+
+
+def _live_quats(obj) -> np.ndarray:
+    return np.array([obj.pose.bones[n].rotation_quaternion[:] for n in armature.BONE_NAMES])
+
+
+@pytest.mark.parametrize("kind", ["mixamo", "rigify"])
+def test_stop_applies_the_take_to_the_live_character_rig(scene, tmp_path, kind, request, capfd):
+    """Record while the Character Rig is driven live, Stop: the take is baked on a SparsePose armature and applied
+    to the rig as Apply to Rig does (a new action named after the take, the previous action kept, the rest pose
+    untouched, the limbs along the estimate's); the rig is given back by the live driving (not resumed: it would
+    hide the take) while the live armature keeps streaming; Drive Rig resumes it."""
+    from addon.blender import apply_rig, compat, state
+
+    from .test_apply_rig import assert_rest_unchanged, direction_errors, mixamo_rig, rest_state, rolls
+    from .test_ui_draw import draw
+
+    if kind == "mixamo":
+        rig = mixamo_rig(request.getfixturevalue("shared_data"))  # with its own action, from the BVH
+        previous = rig.animation_data.action
+    else:
+        rig = request.getfixturevalue("rigify_rig")
+        previous = bpy.data.actions.new("Idle")
+        rig.animation_data_create().action = previous
+        rig.pose.bones["thigh_parent.L"]["IK_FK"] = 0.0  # the rig's own setting: IK
+    assert previous is not None
+    before_rolls = rolls(rig)  # first: leaving edit mode rewrites matrix_local by float round-off
+    before = rest_state(rig)
+    sess, live_obj = _recording_session(scene, tmp_path)
+    s = scene.sparsepose_live
+    q, _ = synthetic.walking_take(seconds=1.2, fps=100.0).sensors()
+    try:
+        s.rig = rig
+        assert isinstance(live_ui._state["rig"], apply_rig.LiveRig), live_ui._state["note"]
+        assert bpy.ops.sparsepose.live_record() == {"FINISHED"}
+        journal = live_ui._state["journal"]
+        _stream(sess, q[:100])
+        assert rig.animation_data.action is None  # held while driven
+        capfd.readouterr()
+        assert bpy.ops.sparsepose.live_stop() == {"FINISHED"}
+        out = capfd.readouterr().out
+        assert journal.is_file()
+        source = _baked(journal)
+        n = state.get(source).n_frames
+        assert n > 50 and source.animation_data.action is not None
+
+        # the rig: no longer held, a new action named after the take with a key per frame of the take
+        assert live_ui._state["rig"] is None
+        act = rig.animation_data.action
+        assert act is not None and act != previous and act.name.startswith(journal.stem)
+        assert act["sparsepose_source"] == source.name
+        f0 = source.sparsepose.frame_start
+        ch = compat.channels(rig)
+        assert len(ch.fcurves) > 20
+        assert {(len(fc.keyframe_points), fc.keyframe_points[0].co[0], fc.keyframe_points[-1].co[0])
+                for fc in ch.fcurves} == {(n, f0, f0 + n - 1)}
+        assert previous.name in bpy.data.actions and previous.users >= 1 and previous.use_fake_user
+        assert_rest_unchanged(rig, before, before_rolls)
+        mapping = json.loads(act["sparsepose_mapping"])
+        errs = direction_errors(rig, source, DEF_BONES if kind == "rigify" else mapping, range(0, n, 10), mapping)
+        assert errs.max() < 2.0, errs.max(axis=0)
+        if kind == "rigify":  # given back at IK, then keyed to FK in the take's action (so the motion shows)
+            fc = ch.find('pose.bones["thigh_parent.L"]["IK_FK"]')
+            assert fc is not None and fc.evaluate(f0 + 1) == pytest.approx(1.0)
+        assert f"recording applied to {rig.name} as action {act.name!r}" in out and "Drive Rig" in out, out
+        assert "kept with a fake user" in out
+        assert live_ui._state["note"].startswith(f"recording applied to {rig.name} as {act.name}")
+        assert "sparsepose.live_drive_rig" in draw(live_ui.SPARSEPOSE_PT_live, bpy.context)
+
+        # the live session keeps streaming onto the live armature; the rig keeps the take
+        shown = _live_quats(live_obj)
+        _stream(sess, q[100:], start=100)
+        assert np.abs(_live_quats(live_obj) - shown).max() > 1e-3
+        assert rig.animation_data.action == act and live_ui._state["rig"] is None
+
+        # Drive Rig resumes the live driving (the take's action detached meanwhile), Disconnect gives it back
+        assert bpy.ops.sparsepose.live_drive_rig() == {"FINISHED"}
+        assert isinstance(live_ui._state["rig"], apply_rig.LiveRig) and rig.animation_data.action is None
+        assert "sparsepose.live_drive_rig" not in draw(live_ui.SPARSEPOSE_PT_live, bpy.context)
+    finally:
+        live_ui.disconnect()
+        s.rig = None
+    assert rig.animation_data.action == act
+    assert_rest_unchanged(rig, before, before_rolls)
+
+
+def test_stop_with_a_rig_it_cannot_map_still_bakes_the_take_and_says_why(scene, tmp_path, capfd):
+    """A Character Rig Apply to Rig cannot map: Stop still bakes the take on a SparsePose armature (the journal
+    kept), finishes without an error, and the report and the panel say why the rig was not animated."""
+    blob = bpy.data.objects.new("Blob", bpy.data.armatures.new("Blob"))
+    bpy.context.collection.objects.link(blob)
+    with armature.edit_mode(blob) as data:
+        data.edit_bones.new("Bone").tail = (0, 0, 1)
+    sess, _ = _recording_session(scene, tmp_path)
+    s = scene.sparsepose_live
+    q, _ = synthetic.walking_take(seconds=0.6, fps=100.0).sensors()
+    try:
+        s.rig = blob
+        assert live_ui._state["rig"] is None and "cannot drive Blob" in live_ui._state["note"]
+        assert bpy.ops.sparsepose.live_record() == {"FINISHED"}
+        journal = live_ui._state["journal"]
+        _stream(sess, q)
+        capfd.readouterr()
+        assert bpy.ops.sparsepose.live_stop() == {"FINISHED"}
+        out = capfd.readouterr().out
+        source = _baked(journal)
+        assert source.animation_data.action is not None and journal.is_file()
+        assert f"the take is baked on {source.name}, but Blob was not animated" in out, out
+        assert "unknown skeleton" in out
+        assert live_ui._state["note"].startswith("Blob was not animated: ")
+        assert blob.animation_data is None and live_ui._state["rig"] is None
+        assert not sess.recording and live_ui.session() is sess  # still connected
+    finally:
+        live_ui.disconnect()
+        s.rig = None
