@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame range: the action's (default) or the scene's")
     p.add_argument("--root-location", action="store_true", help="also smooth the root bones' location")
     p.add_argument("--no-despike", action="store_true", help="do not bridge one-frame spikes")
+    p.add_argument("--one-strength", action="store_true",
+                   help="one strength for every bone (default: each bone's own, chosen from its curves, "
+                        "--strength shifting them; 0.5 keeps the choice)")
     p.add_argument("--foot-lock", action="store_true",
                    help="pin planted feet by moving the root (rigs whose legs map to the body model)")
     p.add_argument("--rotate-mode", default="NATIVE", choices=("NATIVE", "QUATERNION"),
@@ -114,7 +117,7 @@ def clean_one(path: Path, name: str, args) -> batch.Result:
         out = ac.smooth_object(obj, mode=args.mode, strength=args.strength, only_selected=False,
                                keys=args.keys.upper(), frame_range=args.frame_range.upper(),
                                root_location=args.root_location, despike=not args.no_despike,
-                               foot_lock=args.foot_lock)
+                               foot_lock=args.foot_lock, per_bone=not args.one_strength)
         res.notes += [f"{obj.name}: {n}" for n in out.notes + out.skipped_lines()]
         if not out.ok:
             res.notes.append(f"{obj.name}: {out.summary()}")

@@ -74,6 +74,7 @@ class Outcome:
     keys_written: int = 0
     seconds: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)  # read, smooth, write (s)
+    strengths: dict[str, float] = field(default_factory=dict)  # per bone, when chosen per bone
 
     def skip(self, reason: str, name: str) -> None:
         self.skipped.setdefault(reason, []).append(name)
@@ -427,11 +428,12 @@ def _check_object(obj) -> str | None:
 def smooth_object(obj, *, mode: str = acs.DEFAULT_MODE, strength: float = acs.DEFAULT_STRENGTH,
                   only_selected: bool = True, keys: str = "KEEP", frame_range: str = "SCENE",
                   root_location: bool = False, despike: bool = True, in_place: bool = False,
-                  foot_lock: bool = False, scene=None) -> Outcome:
+                  foot_lock: bool = False, per_bone: bool = True, scene=None) -> Outcome:
     """Smooth ``obj``'s action into a preview copy (module docstring), or with ``in_place`` into the
     action itself (no copy: faster on long takes; Undo restores it). ``foot_lock``: then pin the planted
     feet of a rig that maps to the body model by moving its root (:mod:`.foot_lock`; a rig it cannot lock
-    is said in the notes, the smoothing still applies). Never raises for bad input: the reason is in
+    is said in the notes, the smoothing still applies). ``per_bone``: each bone's strength chosen from its
+    own curves (:func:`..core.action_smoothing.bone_strengths`), ``strength`` shifting them all. Never raises for bad input: the reason is in
     ``Outcome.error``; on failure nothing is left changed."""
     t0 = time.perf_counter()
     out = Outcome()
@@ -473,7 +475,7 @@ def smooth_object(obj, *, mode: str = acs.DEFAULT_MODE, strength: float = acs.DE
         if not jobs:
             raise _Nothing("no bone with rotation curves to smooth")
         out.timings["read"] = time.perf_counter() - t0
-        results = _compute(jobs, grid, fps, mode, strength, despike)
+        results = _compute(jobs, grid, fps, mode, strength, despike, per_bone, out)
         locked = _foot_lock(obj, by_path, results, grid, fps, out) if foot_lock else None
         out.timings["smooth"] = time.perf_counter() - t0 - out.timings["read"]
     except _Nothing as exc:
@@ -591,7 +593,7 @@ class _Smoothed:
 
 
 def _compute(jobs: list[_Bone], grid: np.ndarray, fps: float, mode: str, strength: float,
-             despike: bool) -> list[list[_Smoothed]]:
+             despike: bool, per_bone: bool = False, out: Outcome | None = None) -> list[list[_Smoothed]]:
     """Per bone, the smoothed values of each curve to write (numpy only, nothing written)."""
     F, lo = grid.shape[0], float(grid[0])
     q_all = np.empty((F, len(jobs), 4))
@@ -603,8 +605,17 @@ def _compute(jobs: list[_Bone], grid: np.ndarray, fps: float, mode: str, strengt
         else:
             euler_grid[b] = vals
             q_all[:, b] = acs.euler_to_quat(vals, j.kind)
-    smooth = acs.smooth_rotations(q_all, mode, strength, fps, despike=despike)
-    out = []
+    chosen = None
+    if per_bone and jobs and core_modes.get(mode).smoother:
+        chosen = acs.bone_strengths(q_all, mode, strength, fps, despike=despike)
+        if out is not None:
+            out.strengths = {j.name: float(x) for j, x in zip(jobs, chosen)}
+            out.notes.append(f"per-bone strengths {chosen.min():.2f}–{chosen.max():.2f} (median {np.median(chosen):.2f}; "
+                             f"slider {strength:.2f} shifts them by {strength - acs.DEFAULT_STRENGTH:+.2f})")
+    elif per_bone and jobs and out is not None:
+        out.notes.append("one strength for every bone (per-bone strengths are for the smoother modes)")
+    smooth = acs.smooth_rotations(q_all, mode, strength if chosen is None else chosen, fps, despike=despike)
+    res_all = []
     for b, j in enumerate(jobs):
         qb = smooth[:, b]
         res = []
@@ -625,8 +636,8 @@ def _compute(jobs: list[_Bone], grid: np.ndarray, fps: float, mode: str, strengt
             sl = acs.smooth_linear(loc, mode, strength, fps)
             for k, c in enumerate(j.root_loc):
                 res.append(_Smoothed(c, sl[:, k], lambda f, sl=sl, k=k: acs.values_at(sl[:, k], lo, f)))
-        out.append(res)
-    return out
+        res_all.append(res)
+    return res_all
 
 
 # --------------------------------------------------------------------------- operators and panel
@@ -662,6 +673,9 @@ class SPARSEPOSE_OT_smooth_action(bpy.types.Operator):
     foot_lock: bpy.props.BoolProperty(name="Foot Lock", default=False,
                                       description="Pin planted feet by moving the root (rigs whose legs map to the "
                                                   "body model; the root's location is keyed on every frame)")
+    per_bone: bpy.props.BoolProperty(name="Per-Bone Strength", default=True,
+                                     description="Each bone's strength from its own curves (how well its motion "
+                                                 "predicts its held-out frames); the slider shifts them all")
 
     @classmethod
     def poll(cls, context):
@@ -672,7 +686,7 @@ class SPARSEPOSE_OT_smooth_action(bpy.types.Operator):
         out = smooth_object(obj, mode=self.mode, strength=self.strength, only_selected=self.only_selected,
                             keys=self.keys, frame_range=self.frame_range, root_location=self.root_location,
                             despike=self.despike, in_place=self.in_place, foot_lock=self.foot_lock,
-                            scene=context.scene)
+                            per_bone=self.per_bone, scene=context.scene)
         for line in out.notes:
             self.report({"INFO"}, line)
         for line in out.skipped_lines():
@@ -743,9 +757,12 @@ class SPARSEPOSE_PG_action_cleanup(bpy.types.PropertyGroup):
     despike: bpy.props.BoolProperty(name="Remove Spikes", default=True)
     foot_lock: bpy.props.BoolProperty(name="Foot Lock", default=False,
                                       description="Pin planted feet by moving the root (rigs whose legs map to the body model)")
+    per_bone: bpy.props.BoolProperty(name="Per-Bone Strength", default=True,
+                                     description="Each bone's strength from its own curves; the slider shifts them all")
 
 
-_SETTINGS = ("mode", "strength", "only_selected", "keys", "frame_range", "root_location", "despike", "foot_lock")
+_SETTINGS = ("mode", "strength", "only_selected", "keys", "frame_range", "root_location", "despike", "foot_lock",
+             "per_bone")
 
 
 def draw_cleanup(layout, context) -> None:
@@ -758,6 +775,7 @@ def draw_cleanup(layout, context) -> None:
     col = layout.column(align=True)
     col.prop(s, "mode", text="")
     col.prop(s, "strength", slider=True)
+    col.prop(s, "per_bone")
     col = layout.column(align=True)
     col.prop(s, "keys", text="")
     col.prop(s, "frame_range", text="Range")

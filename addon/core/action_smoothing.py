@@ -51,6 +51,12 @@ GENERIC_SIGMA_A = 2.5  # rad/s²: only R / σa² matters (module docstring)
 #: distance is a χ₃ variable, whose median is 1.54 σ: 3 medians are 4.6 σ, one false frame in ~10⁴.
 SPIKE_MEDIANS = 3.0
 SPIKE_MIN_DEG = 4.0
+#: :func:`bone_strengths`: the strengths tried, and the frames (in windows) the cross-validation reads.
+#: (Six strengths in four windows: on the cleanup bench's four takes 1-2 % more angle error than eleven
+#: in eight, at about a third of the cost.)
+CV_GRID: tuple[float, ...] = tuple(round(0.2 * i, 1) for i in range(6))
+CV_WINDOW_FRAMES = 256
+CV_WINDOWS = 4
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
@@ -302,15 +308,79 @@ def _same_sign_as(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return q
 
 
-def smooth_rotations(q: np.ndarray, mode: str = DEFAULT_MODE, strength: float = DEFAULT_STRENGTH, fps: float = 60.0,
-                     despike: bool = True, valid: np.ndarray | None = None) -> np.ndarray:
+def _despiked(q: np.ndarray) -> np.ndarray:
+    spikes, mid = find_spikes(q, midpoints=True)
+    return np.where(spikes[..., None], mid, q) if np.any(spikes) else q
+
+
+def _windows(q: np.ndarray, length: int, count: int) -> np.ndarray:
+    """Up to ``count`` windows of ``length`` frames spread over ``q [F, B, 4]`` (enough to cover a short take),
+    side by side as columns ``[length, n · B, 4]`` (window-major): the filter's cost is per frame of
+    recursion, so side by side they cost one window. The whole take when it is no longer than a window."""
+    F = q.shape[0]
+    if F <= length:
+        return q
+    n = min(count, -(-F // length))
+    starts = np.linspace(0, F - length, n).round().astype(int)
+    return np.concatenate([q[a:a + length] for a in starts], axis=1)
+
+
+def bone_strengths(q: np.ndarray, mode: str = DEFAULT_MODE, strength: float = DEFAULT_STRENGTH, fps: float = 60.0,
+                   despike: bool = True) -> np.ndarray:
+    """Each bone's own strength ``[B]`` (0…1), chosen from its curves by cross-validation.
+
+    Bones differ: a spine turns slowly, a thumb spins, a hand-keyed prop holds still, so one strength
+    over-smooths some and under-smooths others. For every strength of :data:`CV_GRID` the filter runs
+    on the even frames only (the odd ones bridged by its prediction) and is scored on how well it
+    predicts the odd frames it did not see (mean squared angle): noise cannot be predicted, motion can,
+    so the minimum is the strength that keeps motion and drops noise (the classic hold-out choice of a
+    smoothing bandwidth). The minimum is refined by a parabola through its neighbours. Measured on up
+    to :data:`CV_WINDOWS` windows of :data:`CV_WINDOW_FRAMES` frames spread over the take (the cost does not
+    grow with its length). ``strength`` then shifts every bone's choice: ``DEFAULT_STRENGTH`` keeps it, 0 / 1 are
+    the lightest / heaviest smoothing. The smoother modes only: a causal filter's lag grows with its
+    strength, which this choice does not weigh (on the cleanup bench's takes its per-bone choice lagged
+    1.2-1.8 frames against the causal target of 1), so causal modes get ``strength`` for every bone.
+    """
+    mode = check_mode(mode)
+    q = np.asarray(q, dtype=float)
+    F, B = q.shape[:2]
+    offset = float(strength) - DEFAULT_STRENGTH
+    m = modes.get(mode)
+    if F < 8 or B == 0 or m.family != "kalman" or not m.smoother:
+        return np.full(B, float(np.clip(DEFAULT_STRENGTH + offset, 0.0, 1.0)))
+    z = _windows(q, CV_WINDOW_FRAMES, CV_WINDOWS)
+    z = _despiked(z) if despike else z
+    W, C = z.shape[:2]
+    even = np.zeros((W, C), bool)
+    even[::2] = True
+    zo = rot.normalize(z[1::2])
+    grid = np.asarray(CV_GRID, dtype=float)
+    err = np.empty((len(grid), B))
+    for i, out in enumerate(smoothing.smooth_strengths(z, mode, list(grid), fps, generic_params(C), valid=even)):
+        c = np.abs(np.einsum("fbi,fbi->fb", out[1::2], zo))
+        err[i] = (np.arccos(np.clip(c, 0.0, 1.0)) ** 2).mean(axis=0).reshape(-1, B).mean(axis=0)
+    k = err.argmin(axis=0)
+    best = grid[k]
+    inner = (k > 0) & (k < len(grid) - 1)
+    if np.any(inner):
+        b = np.flatnonzero(inner)
+        e0, e1, e2 = err[k[b] - 1, b], err[k[b], b], err[k[b] + 1, b]
+        curv = e0 - 2.0 * e1 + e2
+        step = np.where(curv > 0, 0.5 * (e0 - e2) / np.where(curv > 0, curv, 1.0), 0.0)
+        best[b] += np.clip(step, -0.5, 0.5) * (grid[1] - grid[0])
+    return np.clip(best + offset, 0.0, 1.0)
+
+
+def smooth_rotations(q: np.ndarray, mode: str = DEFAULT_MODE, strength: float | np.ndarray = DEFAULT_STRENGTH,
+                     fps: float = 60.0, despike: bool = True, valid: np.ndarray | None = None) -> np.ndarray:
     """Smoothed bone rotations ``[F, B, 4]``: unit, sign-continuous, the first frame on the input's side.
 
     ``q``: ``[F, B, 4]`` on a uniform frame grid at ``fps`` (any signs and norms: the filter
     reads a measurement only through ``Log(q̂⁻¹ z)``; its output is unit and sign-continuous).
-    ``despike``: frames :func:`find_spikes` marks are replaced by the midpoint of their neighbours
-    before filtering (every frame stays measured, so the filter keeps its steady-state gains and
-    its speed). ``valid``: ``[F, B]`` frames to use (others are bridged by the prediction).
+    ``strength``: one for every bone, or ``[B]`` one per bone (e.g. :func:`bone_strengths`; the
+    Kalman modes only). ``despike``: frames :func:`find_spikes` marks are replaced by the midpoint of
+    their neighbours before filtering (every frame stays measured, so the filter keeps its
+    steady-state gains and its speed). ``valid``: ``[F, B]`` frames to use (others are bridged by the prediction).
     """
     mode = check_mode(mode)
     q = np.asarray(q, dtype=float)
@@ -318,13 +388,19 @@ def smooth_rotations(q: np.ndarray, mode: str = DEFAULT_MODE, strength: float = 
         raise ValueError(f"rotations must be [frames, bones, 4], got {q.shape}")
     if q.shape[0] == 0 or q.shape[1] == 0:
         return q.copy()
-    z = q
-    if despike:
-        spikes, mid = find_spikes(q, midpoints=True)
-        if np.any(spikes):
-            z = np.where(spikes[..., None], mid, q)
+    z = _despiked(q) if despike else q
     ok = None if valid is None else np.array(np.broadcast_to(valid, q.shape[:2]), bool)
-    out = smoothing.smooth(z, mode, strength, fps, generic_params(q.shape[1]), valid=ok)
+    params = generic_params(q.shape[1])
+    per_bone = np.ndim(strength) > 0
+    if per_bone and modes.get(mode).family == "kalman":
+        ratio = np.array([smoothing.strength_to_q_scale(float(x)) for x in np.asarray(strength).ravel()])
+        if ratio.shape != (q.shape[1],):
+            raise ValueError(f"per-bone strengths must be [{q.shape[1]}], got {np.shape(strength)}")
+        params.sigma_a2 = params.sigma_a2 * (ratio / smoothing.strength_to_q_scale(DEFAULT_STRENGTH))[:, None]
+        strength = DEFAULT_STRENGTH
+    elif per_bone:
+        strength = float(np.median(strength))
+    out = smoothing.smooth(z, mode, strength, fps, params, valid=ok)
     return _same_sign_as(out, q)
 
 

@@ -188,8 +188,8 @@ def tune(clean: np.ndarray, fps: float, rng) -> dict:
     out = {}
     for mode in ("kalman", "rts"):
         rows = []
-        for s in STRENGTHS:
-            q = acs.smooth_rotations(noisy, mode, float(s), fps)
+        for s in STRENGTHS:  # the slider over the per-bone strengths, as the operator runs by default
+            q = acs.smooth_rotations(noisy, mode, acs.bone_strengths(noisy, mode, float(s), fps), fps)
             rows.append((float(acs.angle_error_deg(q, clean).mean()), acs.rotation_lag(q, clean), float(s)))
         ok = [r for r in rows if mode != "kalman" or r[1] <= TARGETS["kalman_lag"]] or rows
         out[mode] = min(ok)[2]

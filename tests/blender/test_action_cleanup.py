@@ -277,3 +277,24 @@ def test_clean_action_script_outputs_and_exit_codes(tmp_path, shared_data):
 
     notes = json.loads((out / "report.json").read_text())["takes"][0]["notes"]
     assert any("foot lock: 'Hips' location keyed on every frame" in n for n in notes), notes
+
+
+def test_per_bone_strengths_are_chosen_and_reported(scene, shared_data):
+    from scripts.bench import cleanup_bench as cb
+
+    obj = import_bvh(shared_data / BVH)
+    clean = ac.smooth_object(obj, mode="rts", strength=0.5, only_selected=False, in_place=True)
+    assert max(clean.strengths.values()) < 0.2  # clean mocap: next to nothing to take out
+    kinds, vals = cb.read_values(obj)
+    noisy = cb.add_noise(vals, np.random.default_rng(1))
+    cb.write_values(obj, np.where(np.sum(noisy * vals, axis=-1, keepdims=True) < 0, -noisy, noisy))
+    out = ac.smooth_object(obj, mode="rts", strength=0.5, only_selected=False)
+    assert out.ok and set(out.strengths) == set(out.smoothed)
+    s = np.array(list(out.strengths.values()))
+    assert s.max() - s.min() > 0.3  # CMU's bones differ: still ones smoothed more than fast ones
+    assert any(n.startswith("per-bone strengths") for n in out.notes)
+    lighter = ac.smooth_object(obj, mode="rts", strength=0.3, only_selected=False)
+    np.testing.assert_allclose([lighter.strengths[b] for b in out.strengths], np.clip(s - 0.2, 0, 1), atol=1e-9)
+    causal = ac.smooth_object(obj, mode="kalman", strength=0.2, only_selected=False)
+    assert causal.ok and not causal.strengths
+    assert any("one strength for every bone" in n for n in causal.notes)

@@ -213,3 +213,56 @@ def test_empty_and_short_inputs():
     assert acs.smooth_rotations(np.zeros((0, 3, 4))).shape == (0, 3, 4)
     assert not acs.find_spikes(rot.identity((3, 2))).any()
     assert acs.euler_flips(np.zeros((1, 3))) == 0
+
+
+# ----------------------------------------------------------------------------- per-bone strengths
+
+
+def _mixed_bones(frames=900, fps=60.0, seed=3):
+    """Three bones with the same 2° noise: nearly still, a slow sway, a fast spin (a thumb)."""
+    t = np.arange(frames) / fps
+    rng = np.random.default_rng(seed)
+    still = rot.exp(np.stack([0.02 * np.sin(0.3 * t), 0 * t, 0 * t], -1))
+    sway = rot.exp(np.stack([0.4 * np.sin(2 * np.pi * 0.5 * t), 0.2 * np.cos(2 * np.pi * 0.3 * t), 0 * t], -1))
+    spin = rot.exp(np.stack([1.2 * np.sin(2 * np.pi * 3.0 * t), 0.6 * np.sin(2 * np.pi * 4.5 * t), 0 * t], -1))
+    clean = np.stack([still, sway, spin], axis=1)
+    noisy = rot.multiply(clean, rot.exp(rng.normal(scale=math.radians(2.0), size=clean.shape[:2] + (3,))))
+    return clean, noisy, fps
+
+
+def test_bone_strengths_follow_each_bones_motion():
+    clean, noisy, fps = _mixed_bones()
+    s = acs.bone_strengths(noisy, "rts", acs.DEFAULT_STRENGTH, fps)
+    assert s.shape == (3,) and np.all((0 <= s) & (s <= 1))
+    assert s[0] > s[1] > s[2]  # the still bone smoothed most, the spinning one least
+    assert s[0] - s[2] > 0.3
+
+
+def test_per_bone_strengths_beat_the_best_single_strength():
+    clean, noisy, fps = _mixed_bones()
+    per = acs.smooth_rotations(noisy, "rts", acs.bone_strengths(noisy, "rts", acs.DEFAULT_STRENGTH, fps), fps)
+    err = acs.angle_error_deg(per, clean).mean()
+    single = min(acs.angle_error_deg(acs.smooth_rotations(noisy, "rts", float(x), fps), clean).mean()
+                 for x in np.arange(0.0, 1.01, 0.05))
+    assert err < 0.85 * single
+    np.testing.assert_allclose(np.linalg.norm(per, axis=-1), 1.0, atol=1e-9)
+
+
+def test_the_slider_shifts_every_bones_choice_and_one_value_is_the_plain_strength():
+    clean, noisy, fps = _mixed_bones()
+    base = acs.bone_strengths(noisy, "rts", acs.DEFAULT_STRENGTH, fps)
+    np.testing.assert_allclose(acs.bone_strengths(noisy, "rts", acs.DEFAULT_STRENGTH - 0.2, fps),
+                               np.clip(base - 0.2, 0, 1))
+    same = acs.smooth_rotations(noisy, "rts", np.full(3, 0.3), fps)
+    np.testing.assert_allclose(same, acs.smooth_rotations(noisy, "rts", 0.3, fps), atol=1e-9)
+    with pytest.raises(ValueError, match="per-bone strengths"):
+        acs.smooth_rotations(noisy, "rts", np.full(2, 0.3), fps)
+
+
+def test_bone_strengths_on_long_takes_read_windows_only():
+    """A long take is cross-validated on a few windows: the same choice as on the whole take, to a grid step."""
+    clean, noisy, fps = _mixed_bones(frames=6000)
+    s = acs.bone_strengths(noisy, "rts", acs.DEFAULT_STRENGTH, fps)
+    assert acs._windows(noisy, acs.CV_WINDOW_FRAMES, acs.CV_WINDOWS).shape == (acs.CV_WINDOW_FRAMES, 3 * acs.CV_WINDOWS, 4)
+    short = acs.bone_strengths(noisy[:900], "rts", acs.DEFAULT_STRENGTH, fps)
+    np.testing.assert_allclose(s, short, atol=0.1)
