@@ -114,3 +114,28 @@ def test_a_rig_without_legs_is_smoothed_and_said_not_locked(scene):
     assert out.ok and len(out.smoothed) == 3
     assert any("feet not locked" in n for n in out.notes)
     assert compat.channels(obj).find(ac._path("b0", "location"), 0) is None  # nothing keyed for the lock
+
+
+def test_foot_lock_gives_an_in_place_walk_its_travel(walk):
+    """A walk exported in place (the root's horizontal keys flattened): the lock walks it from its contacts."""
+    obj, seg, frames, planted, to_m = walk
+    root = next(pb for pb in obj.pose.bones if pb.parent is None)
+    ch = compat.channels(obj)
+    clean = _ankles(obj, seg, frames)
+    own = _skate(clean, planted, to_m)
+    walked = np.linalg.norm(clean[-1, :, :2].mean(0) - clean[0, :, :2].mean(0)) * to_m
+    rest_axes = np.array(obj.data.bones[root.name].matrix_local)[:3, :3]
+    world_xy = (np.array(obj.matrix_world)[:3, :3] @ rest_axes)[:2]  # location axis k → world xy
+    for k in range(3):
+        if np.linalg.norm(world_xy[:, k]) > 0.5:  # a horizontal location channel: flatten it
+            fc = ch.find(ac._path(root.name, "location"), k)
+            co = ac.read_keys(fc)
+            co[:, 1] = co[0, 1]
+            fc.keyframe_points.foreach_set("co", co.astype(np.float32).ravel())
+            fc.update()
+    flat = _skate(_ankles(obj, seg, frames), planted, to_m)
+    assert bpy.ops.sparsepose.smooth_action(mode="rts", only_selected=False, foot_lock=True) == {"FINISHED"}
+    after = _ankles(obj, seg, frames)
+    assert _skate(after, planted, to_m) < min(0.7 * flat, 1.2 * own)
+    moved = np.linalg.norm(after[-1, :, :2].mean(0) - after[0, :, :2].mean(0)) * to_m
+    assert walked > 1.0 and 0.7 * walked < moved < 1.3 * walked
