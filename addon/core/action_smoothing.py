@@ -275,29 +275,45 @@ def find_spikes(q: np.ndarray, medians: float = SPIKE_MEDIANS, min_deg: float = 
     neighbour is from its own midpoint. The first and last
     frames are never spikes. A one-frame reversal of a hand-keyed snap looks the same: turn this off there.
     ``midpoints``: also return the midpoints ``[F, B, 4]`` (unit; the frame itself at both ends).
+
+    Computed from three dot products of frame pairs (``m = a ± c``: ``|m|² = |a|² + |c|² + 2|a·c|``,
+    ``b·m = b·a ± b·c``) and compared as cosines (the angle is monotone in them), so no frame-sized
+    quaternion temporary is made.
     """
     q = np.asarray(q, dtype=float)
     out = np.zeros(q.shape[:2], bool)
     if q.shape[0] < 5:
         return (out, rot.normalize(q)) if midpoints else out
-    a, b, c = q[:-2], q[1:-1], q[2:]  # the midpoint takes c on a's side
-    ac = np.einsum("fbi,fbi->fb", a, c)
-    m = a + np.where(ac < 0.0, -1.0, 1.0)[..., None] * c
-    mm = np.sqrt(np.einsum("fbi,fbi->fb", m, m))
-    bm = np.abs(np.einsum("fbi,fbi->fb", b, m))
-    norms = mm * np.sqrt(np.einsum("fbi,fbi->fb", b, b))
-    d = 2.0 * np.arccos(np.clip(bm / np.maximum(norms, 1e-300), 0.0, 1.0))  # [F-2, B] rad
-    step = max(1, d.shape[0] // 4096)  # the median of ≥ 4096 frames is plenty
-    thr = np.maximum(medians * np.median(d[::step], axis=0), math.radians(min_deg))
-    peak = np.zeros_like(d, bool)
-    peak[1:-1] = (d[1:-1] > d[:-2]) & (d[1:-1] > d[2:])
-    out[1:-1] = (d > thr) & peak
+    sq = np.einsum("fbi,fbi->fb", q, q)                      # |q_t|²
+    d1 = np.einsum("fbi,fbi->fb", q[1:], q[:-1])            # q_t · q_{t−1}
+    d2 = np.einsum("fbi,fbi->fb", q[2:], q[:-2])            # q_{t+1} · q_{t−1}: a · c
+    sign = np.where(d2 < 0.0, -1.0, 1.0)                     # the midpoint takes c on a's side
+    mm2 = sq[:-2] + sq[2:] + 2.0 * np.abs(d2)
+    bm = np.abs(d1[:-1] + sign * d1[1:])                     # b·a + s b·c
+    cos_half = np.clip(bm / np.maximum(np.sqrt(mm2 * sq[1:-1]), 1e-300), 0.0, 1.0)  # cos(d / 2), [F-2, B]
+    step = max(1, cos_half.shape[0] // 4096)  # the median of ≥ 4096 frames is plenty
+    thr = np.maximum(medians * np.median(2.0 * np.arccos(cos_half[::step]), axis=0), math.radians(min_deg))
+    far = cos_half < np.cos(np.minimum(thr, 2.0 * math.pi) / 2.0)
+    peak = np.zeros_like(far)
+    peak[1:-1] = (cos_half[1:-1] < cos_half[:-2]) & (cos_half[1:-1] < cos_half[2:])
+    out[1:-1] = far & peak
     if not midpoints:
         return out
-    mid = np.empty_like(q)
-    mid[1:-1] = m / np.maximum(mm, 1e-300)[..., None]
-    mid[0], mid[-1] = q[0], q[-1]
+    mid = rot.normalize(q.copy())
+    f, b = np.nonzero(out)
+    if len(f):
+        m = q[f - 1, b] + sign[f - 1, b, None] * q[f + 1, b]
+        mid[f, b] = m / np.linalg.norm(m, axis=-1, keepdims=True)
     return out, mid
+
+
+def _spike_midpoints(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(frames, bones, midpoints [n, 4])`` of :func:`find_spikes`' spikes."""
+    spikes = find_spikes(q)
+    f, b = np.nonzero(spikes)
+    a, c = q[f - 1, b], q[f + 1, b]
+    m = a + np.where(np.sum(a * c, axis=-1) < 0.0, -1.0, 1.0)[:, None] * c
+    return f, b, m / np.linalg.norm(m, axis=-1, keepdims=True)
 
 
 def _same_sign_as(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -309,8 +325,13 @@ def _same_sign_as(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def _despiked(q: np.ndarray) -> np.ndarray:
-    spikes, mid = find_spikes(q, midpoints=True)
-    return np.where(spikes[..., None], mid, q) if np.any(spikes) else q
+    """``q`` with :func:`find_spikes`' frames replaced by their neighbours' midpoint (a copy only if any)."""
+    f, b, mid = _spike_midpoints(q)
+    if len(f) == 0:
+        return q
+    out = q.copy()
+    out[f, b] = mid
+    return out
 
 
 def _windows(q: np.ndarray, length: int, count: int) -> np.ndarray:
