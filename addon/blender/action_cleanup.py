@@ -633,7 +633,7 @@ def _compute(jobs: list[_Bone], grid: np.ndarray, fps: float, mode: str, strengt
                 res.append(_Smoothed(c, e_s[:, k], lambda f, at=at, k=k: at(f)[:, k]))
         if j.root_loc:
             loc = np.stack([_grid_values(c.fc, c.co, grid) for c in j.root_loc], axis=-1)
-            sl = acs.smooth_linear(loc, mode, strength, fps)
+            sl = acs.smooth_linear(loc, mode, strength, fps, per_channel=chosen is not None)
             for k, c in enumerate(j.root_loc):
                 res.append(_Smoothed(c, sl[:, k], lambda f, sl=sl, k=k: acs.values_at(sl[:, k], lo, f)))
         res_all.append(res)

@@ -426,8 +426,12 @@ def smooth_rotations(q: np.ndarray, mode: str = DEFAULT_MODE, strength: float | 
 
 
 def smooth_linear(x: np.ndarray, mode: str = DEFAULT_MODE, strength: float = DEFAULT_STRENGTH,
-                  fps: float = 60.0) -> np.ndarray:
-    """``[F, C]`` values (e.g. the root location) through the linear constant-velocity filter (module docstring)."""
+                  fps: float = 60.0, per_channel: bool = False) -> np.ndarray:
+    """``[F, C]`` values (e.g. the root location) through the linear constant-velocity filter (module docstring).
+
+    ``per_channel``: each channel's strength chosen as :func:`bone_strengths` chooses a bone's (on the same
+    angle representation), ``strength`` shifting them; otherwise ``strength`` for every channel.
+    """
     mode = check_mode(mode)
     x = np.asarray(x, dtype=float)
     if x.ndim != 2:
@@ -440,7 +444,10 @@ def smooth_linear(x: np.ndarray, mode: str = DEFAULT_MODE, strength: float = DEF
     half = 0.5 * (x - x0) * scale
     q = np.zeros(x.shape + (4,))
     q[..., 0], q[..., 1] = np.cos(half), np.sin(half)
-    out = smoothing.smooth(q, mode, strength, fps, generic_params(x.shape[1]))
+    if per_channel:
+        out = smooth_rotations(q, mode, bone_strengths(q, mode, strength, fps, despike=False), fps, despike=False)
+    else:
+        out = smoothing.smooth(q, mode, strength, fps, generic_params(x.shape[1]))
     angle = 2.0 * np.arctan2(out[..., 1], out[..., 0])
     res = x0 + angle / np.where(scale > 0, scale, 1.0)
     return np.where(span > 0, res, x)

@@ -266,3 +266,17 @@ def test_bone_strengths_on_long_takes_read_windows_only():
     assert acs._windows(noisy, acs.CV_WINDOW_FRAMES, acs.CV_WINDOWS).shape == (acs.CV_WINDOW_FRAMES, 3 * acs.CV_WINDOWS, 4)
     short = acs.bone_strengths(noisy[:900], "rts", acs.DEFAULT_STRENGTH, fps)
     np.testing.assert_allclose(s, short, atol=0.1)
+
+
+def test_smooth_linear_per_channel_strengths():
+    """A still channel and a fast one with the same noise: each gets its own strength, both closer to the
+    clean values than one strength for both."""
+    rng = np.random.default_rng(5)
+    t = np.arange(1200) / 60.0
+    clean = np.stack([0.001 * t, 0.4 * np.sin(2 * np.pi * 2.5 * t)], -1)
+    noisy = clean + rng.normal(scale=0.01, size=clean.shape)
+    per = acs.smooth_linear(noisy, "rts", acs.DEFAULT_STRENGTH, 60.0, per_channel=True)
+    err = np.abs(per - clean).mean(0)
+    best_one = min((np.abs(acs.smooth_linear(noisy, "rts", float(x), 60.0) - clean).mean(0) for x in np.arange(0, 1.01, 0.1)),
+                   key=lambda e: e.sum())
+    assert err.sum() < 0.9 * best_one.sum()
