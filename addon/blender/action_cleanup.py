@@ -326,15 +326,14 @@ def _write_keep(c: _Curve, lo: float, hi: float, values_at) -> int:
     (linear and constant keys do not read their handles: nothing more is written for them)."""
     fc = c.fc
     kp = fc.keyframe_points
-    co = c.co.copy()
-    n = co.shape[0]
-    inside = (co[:, 0] >= lo) & (co[:, 0] <= hi)
+    n = c.co.shape[0]
+    inside = (c.co[:, 0] >= lo) & (c.co[:, 0] <= hi)
     if not np.any(inside):
         return 0
-    new = values_at(co[inside, 0])
-    delta = new - co[inside, 1]
+    co = c.co.astype(np.float32)
+    new = values_at(c.co[inside, 0])
     co[inside, 1] = new
-    kp.foreach_set("co", co.astype(np.float32).ravel())
+    kp.foreach_set("co", co.ravel())
     interp = np.empty(n, dtype=np.int32)
     kp.foreach_get("interpolation", interp)
     bezier = interp == acs.INTERP_BEZIER
@@ -348,7 +347,7 @@ def _write_keep(c: _Curve, lo: float, hi: float, values_at) -> int:
         h = np.empty(2 * n, dtype=np.float32)
         kp.foreach_get(side, h)
         h = h.reshape(n, 2).astype(float)
-        h[inside, 1] += delta
+        h[inside, 1] += new - c.co[inside, 1]
         kp.foreach_set(side, h.astype(np.float32).ravel())
     fc.update()
     return int(np.count_nonzero(inside))
@@ -582,6 +581,9 @@ class _Smoothed:
 
     def values(self, frames: np.ndarray, lo: float) -> np.ndarray:
         f = np.asarray(frames, dtype=float)
+        n = self.grid.shape[0]
+        if f.shape[0] == n and f[0] == lo and f[-1] == lo + n - 1 and np.array_equal(f, lo + np.arange(n)):
+            return self.grid  # a key on every frame of the range: the grid itself
         idx = f - lo
         on = (idx == np.round(idx)) & (idx >= 0) & (idx < self.grid.shape[0])
         if np.all(on):
