@@ -164,15 +164,17 @@ def score(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.nd
 
 
 def score_with_knee_error(est: np.ndarray, ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, fps: float,
-                          ref_pos: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
+                          ref_pos: np.ndarray | None = None, est_pos: np.ndarray | None = None
+                          ) -> tuple[dict, np.ndarray]:
     """:func:`score` and the per-frame knee error ``[F, 2]`` from one forward-kinematics pass of the
     estimate; ``ref_pos`` (``positions(ref, offsets, root_pos)``) may be passed in when the same
-    reference is scored many times (the cleanup loop, strength tuning)."""
+    reference is scored many times (the cleanup loop, strength tuning), ``est_pos`` (``positions(est,
+    offsets, root_pos)``) when the caller needs it too (:func:`ground_scores`)."""
     est = np.asarray(est, dtype=float)
     ref = np.asarray(ref, dtype=float)
     if est.shape != ref.shape or est.ndim != 3 or est.shape[1:] != (body.N_SEGMENTS, 4):
         raise ValueError(f"est and ref must both be [frames, 23, 4], got {est.shape} and {ref.shape}")
-    pe = positions(est, offsets, root_pos)
+    pe = positions(est, offsets, root_pos) if est_pos is None else est_pos
     pr = positions(ref, offsets, root_pos) if ref_pos is None else ref_pos
     knee = np.linalg.norm(pe[:, body.KNEES] - pr[:, body.KNEES], axis=-1)
     out = {
@@ -257,7 +259,10 @@ def planted_frames(ref: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, f
 
 def foot_skate(quats: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, planted: np.ndarray, fps: float) -> float:
     """Mean horizontal ankle speed (m/s) of a body over the frames where ``planted [F, 2]`` is True."""
-    ankles, _ = _ankles_and_soles(quats, offsets, root_pos)
+    return _skate(_ankles_and_soles(quats, offsets, root_pos)[0], planted, fps)
+
+
+def _skate(ankles: np.ndarray, planted: np.ndarray, fps: float) -> float:
     speed = np.zeros(planted.shape)
     speed[1:] = np.linalg.norm(np.diff(ankles[..., :2], axis=0), axis=-1) * fps
     return float(speed[planted].mean()) if planted.any() else float("nan")
@@ -265,7 +270,10 @@ def foot_skate(quats: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray, pla
 
 def floor_penetration(quats: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray) -> float:
     """Mean over frames of the depth (m) of the lowest sole point below the floor z = 0 (0 when above it)."""
-    _, soles = _ankles_and_soles(quats, offsets, root_pos)
+    return _penetration(_ankles_and_soles(quats, offsets, root_pos)[1])
+
+
+def _penetration(soles: np.ndarray) -> float:
     return float(np.maximum(0.0, -soles.min(axis=1)).mean()) if len(soles) else float("nan")
 
 
@@ -295,13 +303,16 @@ def root_drift(est_root: np.ndarray, ref_root: np.ndarray, est_pelvis: np.ndarra
 
 
 def ground_scores(quats: np.ndarray, root_pos: np.ndarray, ref: np.ndarray, ref_root: np.ndarray,
-                  offsets: np.ndarray, fps: float, ref_pos: np.ndarray | None = None) -> dict:
+                  offsets: np.ndarray, fps: float, ref_pos: np.ndarray | None = None,
+                  pos: np.ndarray | None = None) -> dict:
     """The ground metrics (:data:`GROUND_KEYS`) of a body ``quats`` moved by ``root_pos`` against the reference
-    (``ref_pos``: the reference's :func:`positions`, when already computed)."""
+    (``ref_pos``: the reference's :func:`positions`, ``pos``: the body's at ``root_pos``, when already
+    computed; one forward-kinematics pass and one of the sole points for the body)."""
     planted = planted_frames(ref, offsets, ref_root, fps, ref_pos)
     end, mean = root_drift(root_pos, ref_root, quats[:, 0], ref[:, 0])
-    return {"foot_skate_m_s": foot_skate(quats, offsets, root_pos, planted, fps), "root_drift_m_per_m": end,
-            "root_drift_mean_m_per_m": mean, "floor_penetration_m": floor_penetration(quats, offsets, root_pos)}
+    ankles, soles = _ankles_and_soles(quats, offsets, root_pos, pos)
+    return {"foot_skate_m_s": _skate(ankles, planted, fps), "root_drift_m_per_m": end,
+            "root_drift_mean_m_per_m": mean, "floor_penetration_m": _penetration(soles)}
 
 
 # --- where the error is: per segment, the torso's lean, still vs moving frames -----------------------
