@@ -62,6 +62,20 @@ def test_sparsepose_reads_its_own_bvh_in_metres_and_centimetres(scene, shared_da
         assert np.allclose(take.offsets_m, est.offsets_m, atol=1e-4)
 
 
+def reimport(path, fmt: str):
+    """Blender's own importer on an exported file: the one new armature, which must carry an action."""
+    before = set(bpy.data.objects)
+    if fmt == "fbx":
+        assert bpy.ops.import_scene.fbx(filepath=str(path)) == {"FINISHED"}
+    elif fmt == "bvh":
+        blender_bvh_import(path)
+    else:
+        assert bpy.ops.import_scene.gltf(filepath=str(path)) == {"FINISHED"}
+    new = [o for o in bpy.data.objects if o not in before and o.type == "ARMATURE"]
+    assert len(new) == 1 and new[0].animation_data and new[0].animation_data.action
+    return new[0]
+
+
 @pytest.mark.parametrize("fmt", export.FORMATS)
 def test_blenders_exporters_run_headless_on_the_applied_rig(scene, shared_data, tmp_path, fmt):
     source = imported(shared_data / BVH)
@@ -75,17 +89,9 @@ def test_blenders_exporters_run_headless_on_the_applied_rig(scene, shared_data, 
     out = export.export(rig, tmp_path / f"rig.{fmt}")
     assert out.is_file() and out.stat().st_size > 1000
     assert bpy.context.view_layer.objects.active == source  # the active object is restored
-    before = set(bpy.data.objects)
-    if fmt == "fbx":
-        assert bpy.ops.import_scene.fbx(filepath=str(out)) == {"FINISHED"}
-    elif fmt == "bvh":
-        blender_bvh_import(out)
-    else:
-        assert bpy.ops.import_scene.gltf(filepath=str(out)) == {"FINISHED"}
-    new = [o for o in bpy.data.objects if o not in before and o.type == "ARMATURE"]
-    assert len(new) == 1 and new[0].animation_data and new[0].animation_data.action
+    new = reimport(out, fmt)
     if fmt == "bvh":  # Blender's BVH exporter writes Blender units: the re-import has the rig's size
-        assert hip_to_foot(new[0], 20) == pytest.approx(hip, rel=0.05)
+        assert hip_to_foot(new, 20) == pytest.approx(hip, rel=0.05)
 
 
 @pytest.mark.parametrize("fmt", export.FORMATS)
@@ -109,15 +115,7 @@ def test_sampled_import_resmooths_and_exports(scene, shared_data, tmp_path, fmt)
     assert not np.allclose(np.array(source.pose.bones["LeftLowerLeg"].matrix), before, atol=1e-6)
     scene.frame_start, scene.frame_end = 1, n
     out = export.export(source, tmp_path / f"est.{fmt}")
-    before = set(bpy.data.objects)
-    if fmt == "fbx":
-        assert bpy.ops.import_scene.fbx(filepath=str(out)) == {"FINISHED"}
-    elif fmt == "bvh":
-        blender_bvh_import(out)
-    else:
-        assert bpy.ops.import_scene.gltf(filepath=str(out)) == {"FINISHED"}
-    new = [o for o in bpy.data.objects if o not in before and o.type == "ARMATURE"]
-    assert len(new) == 1 and new[0].animation_data and new[0].animation_data.action
-    moved = compat.channels(new[0]).fcurves
+    new = reimport(out, fmt)
+    moved = compat.channels(new).fcurves
     assert any(len(fc.keyframe_points) >= n - 1 and np.ptp([k.co[1] for k in fc.keyframe_points]) > 0.05
                for fc in moved)
