@@ -21,6 +21,7 @@ import numpy as np
 
 from ..core import action_smoothing as acs
 from ..core import body, grounding
+from ..core import rotations as rot
 from ..core.take import TakeError
 
 #: ``value_of(data_path, index, default) -> [F]``: a channel's values on the frame grid (its curve's, the
@@ -92,13 +93,10 @@ def _basis(obj: bpy.types.Object, name: str, value_of: ValueOf) -> np.ndarray:
         q = np.stack([value_of(_path(name, "rotation_quaternion"), k, pb.rotation_quaternion[k]) for k in range(4)], -1)
     elif mode == "AXIS_ANGLE":
         aa = np.stack([value_of(_path(name, "rotation_axis_angle"), k, pb.rotation_axis_angle[k]) for k in range(4)], -1)
-        axis = aa[:, 1:] / np.maximum(np.linalg.norm(aa[:, 1:], axis=1, keepdims=True), 1e-12)
-        q = np.concatenate((np.cos(aa[:, :1] / 2), np.sin(aa[:, :1] / 2) * axis), axis=1)
+        q = rot.from_axis_angle(aa[:, 1:], aa[:, 0])
     else:
         e = np.stack([value_of(_path(name, "rotation_euler"), k, pb.rotation_euler[k]) for k in range(3)], -1)
         q = acs.euler_to_quat(e, mode)
-    from ..core import rotations as rot
-
     r = rot.to_matrix(rot.normalize(q))
     loc = np.stack([value_of(_path(name, "location"), k, pb.location[k]) for k in range(3)], -1)
     if obj.data.bones[name].use_connect:

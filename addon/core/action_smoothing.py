@@ -300,17 +300,15 @@ def find_spikes(q: np.ndarray, medians: float = SPIKE_MEDIANS, min_deg: float = 
     if not midpoints:
         return out
     mid = rot.normalize(q.copy())
-    f, b = np.nonzero(out)
-    if len(f):
-        m = q[f - 1, b] + sign[f - 1, b, None] * q[f + 1, b]
-        mid[f, b] = m / np.linalg.norm(m, axis=-1, keepdims=True)
+    f, b, m = _spike_midpoints(q, out)
+    mid[f, b] = m
     return out, mid
 
 
-def _spike_midpoints(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(frames, bones, midpoints [n, 4])`` of :func:`find_spikes`' spikes."""
-    spikes = find_spikes(q)
-    f, b = np.nonzero(spikes)
+def _spike_midpoints(q: np.ndarray, spikes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(frames, bones, midpoints [n, 4])`` of the spikes (:func:`find_spikes`' unless given): the unit
+    midpoint of each spike's two neighbours, the second on the first's side."""
+    f, b = np.nonzero(find_spikes(q) if spikes is None else spikes)
     a, c = q[f - 1, b], q[f + 1, b]
     m = a + np.where(np.sum(a * c, axis=-1) < 0.0, -1.0, 1.0)[:, None] * c
     return f, b, m / np.linalg.norm(m, axis=-1, keepdims=True)

@@ -208,19 +208,11 @@ def _recent_mean(x: np.ndarray, n: int) -> np.ndarray:
     return (c[t] - c[lo]) / (t - lo)[:, None]
 
 
-def solve(quats: np.ndarray, offsets_m: np.ndarray, fps: float, valid: np.ndarray | None = None,
-          start_xy: np.ndarray | None = None) -> Grounding:
-    """Root path and contacts of a whole take (``quats [F, 23, 4]`` global, smoothed) on the body ``offsets_m``.
-
-    ``valid [F]``: False where the pose is bridged over a sensor gap (the contacts hold, the root
-    keeps its recent velocity). ``start_xy``: the pelvis's horizontal position at frame 0 (default 0).
-    """
-    q = np.asarray(quats, dtype=float)
-    n = q.shape[0]
-    if n == 0:
-        return Grounding(np.zeros((0, 3)), np.zeros((0, 2)))
-    pts = sole_points(q, offsets_m)
-    p_h, support, a = _height_terms(pts, leg_length(offsets_m))
+def _contact_steps(pts: np.ndarray, leg_m: float, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The contact definition on sole points ``pts [F, 2, 2, 3]`` (relative to the pelvis): the root's
+    horizontal step ``[F, 2]`` that keeps the planted foot still, the contacts ``[F, 2]`` and the first
+    pass's recent step ``[F, 2]`` (what a gap carries on)."""
+    p_h, support, a = _height_terms(pts, leg_m)
     d = np.zeros_like(pts)
     d[1:] = pts[1:] - pts[:-1]
     foot_step = a[..., 0, None] * d[..., 0, :2] + a[..., 1, None] * d[..., 1, :2]    # [F, 2, 2]
@@ -233,6 +225,22 @@ def solve(quats: np.ndarray, offsets_m: np.ndarray, fps: float, valid: np.ndarra
     _, w = _planted(p_h, speed)
     step = _step_displacement(foot_step, w)
     contacts = _planted(p_h, _world_speed(foot_step, step, fps))[0] * support
+    return step, contacts, recent
+
+
+def solve(quats: np.ndarray, offsets_m: np.ndarray, fps: float, valid: np.ndarray | None = None,
+          start_xy: np.ndarray | None = None) -> Grounding:
+    """Root path and contacts of a whole take (``quats [F, 23, 4]`` global, smoothed) on the body ``offsets_m``.
+
+    ``valid [F]``: False where the pose is bridged over a sensor gap (the contacts hold, the root
+    keeps its recent velocity). ``start_xy``: the pelvis's horizontal position at frame 0 (default 0).
+    """
+    q = np.asarray(quats, dtype=float)
+    n = q.shape[0]
+    if n == 0:
+        return Grounding(np.zeros((0, 3)), np.zeros((0, 2)))
+    pts = sole_points(q, offsets_m)
+    step, contacts, recent = _contact_steps(pts, leg_length(offsets_m), fps)
     if valid is not None and not np.all(valid):
         v = np.asarray(valid, bool)
         contacts = forward_fill(contacts, v, causal=True)
@@ -264,18 +272,10 @@ def lock_steps(points: np.ndarray, root_step: np.ndarray, fps: float, leg_m: flo
     if n == 0:
         return Grounding(np.zeros((0, 3)), np.zeros((0, 2)))
     own[0] = 0.0
-    p_h, support, a = _height_terms(pts, leg_m)
-    d = np.zeros_like(pts)
-    d[1:] = pts[1:] - pts[:-1]
-    foot_step = a[..., 0, None] * d[..., 0, :2] + a[..., 1, None] * d[..., 1, :2]
     # the planted foot as :func:`solve` finds it (from the pose alone: the animation's own root may slide)
-    first = _step_displacement(foot_step, p_h / (p_h[..., :1] + p_h[..., 1:]))
-    recent = np.zeros_like(first)
-    recent[1:] = _recent_mean(first, recent_frames(fps))[:-1]
-    _, w = _planted(p_h, _recent_mean(_world_speed(foot_step, recent, fps), speed_frames(fps)))
-    contacts = _planted(p_h, _world_speed(foot_step, _step_displacement(foot_step, w), fps))[0] * support
+    planted, contacts, _ = _contact_steps(pts, leg_m, fps)
     c = np.minimum(1.0, contacts.sum(axis=-1, keepdims=True))
-    step = c * _step_displacement(foot_step, w) + (1.0 - c) * own
+    step = c * planted + (1.0 - c) * own
     step[0] = 0.0
     root = np.zeros((n, 3))
     np.cumsum(step, axis=0, out=root[:, :2])

@@ -58,8 +58,7 @@ def walk(scene, shared_data):
     frames = np.arange(sc.frame_start, sc.frame_end + 1)
     clean = _ankles(obj, seg, frames)
     rest = {s: np.array(obj.matrix_world @ obj.data.bones[b].head_local) for s, b in seg.items()}
-    leg = np.mean([np.linalg.norm(rest["LeftLowerLeg"] - rest["LeftUpperLeg"])
-                   + np.linalg.norm(rest["LeftFoot"] - rest["LeftLowerLeg"]) for _ in (0,)])
+    leg = np.linalg.norm(rest["LeftLowerLeg"] - rest["LeftUpperLeg"]) + np.linalg.norm(rest["LeftFoot"] - rest["LeftLowerLeg"])
     to_m = 0.9 / leg  # the walker seen with a 0.9 m leg, so speeds read in m/s
     speed = np.zeros(clean.shape[:2])
     speed[1:] = np.linalg.norm(np.diff(clean[..., :2], axis=0), axis=-1) * 60.0 * to_m
