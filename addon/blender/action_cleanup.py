@@ -326,19 +326,27 @@ def _write_keep(c: _Curve, lo: float, hi: float, values_at) -> int:
     (linear and constant keys do not read their handles: nothing more is written for them)."""
     fc = c.fc
     kp = fc.keyframe_points
-    n = c.co.shape[0]
-    inside = (c.co[:, 0] >= lo) & (c.co[:, 0] <= hi)
-    if not np.any(inside):
+    frames = c.co[:, 0]
+    n = frames.shape[0]
+    if n == 0:
         return 0
-    co = c.co.astype(np.float32)
-    new = values_at(c.co[inside, 0])
+    if frames.min() >= lo and frames.max() <= hi:  # the usual case: no mask to index with
+        inside, count = slice(None), n
+    else:
+        inside = (frames >= lo) & (frames <= hi)
+        count = int(np.count_nonzero(inside))
+        if count == 0:
+            return 0
+    new = values_at(frames[inside])
+    co = np.empty((n, 2), dtype=np.float32)
+    co[:, 0] = frames
+    co[:, 1] = c.co[:, 1]
     co[inside, 1] = new
     kp.foreach_set("co", co.ravel())
     interp = np.empty(n, dtype=np.int32)
     kp.foreach_get("interpolation", interp)
-    bezier = interp == acs.INTERP_BEZIER
-    if not np.any(bezier):
-        return int(np.count_nonzero(inside))
+    if not np.any(interp == acs.INTERP_BEZIER):
+        return count
     types = np.empty(n, dtype=np.int32)
     for side in ("handle_left", "handle_right"):
         kp.foreach_get(side + "_type", types)
@@ -350,7 +358,7 @@ def _write_keep(c: _Curve, lo: float, hi: float, values_at) -> int:
         h[inside, 1] += new - c.co[inside, 1]
         kp.foreach_set(side, h.astype(np.float32).ravel())
     fc.update()
-    return int(np.count_nonzero(inside))
+    return count
 
 
 def _write_bake(c: _Curve, grid: np.ndarray, values: np.ndarray) -> int:
