@@ -317,9 +317,9 @@ class LiveRig:
 
     The plan and every per-bone constant are computed once (here): a frame is then the basis as one bilinear
     kernel (:meth:`.rig_map.RigSolver.kernel`), each rotation mode's values in a few array ops for all its
-    bones (:class:`.rig_map.RotationModes`), one ``foreach_get`` / ``foreach_set`` per rotation property in
-    use (the unmapped bones' values read back unchanged; a property few bones of a large rig use is set bone
-    by bone, :data:`BULK_RATIO`) and the root mover's location (whose write tags the pose for the depsgraph). While it runs the rig is held as the maths assumes (:class:`_Probe`: its action
+    bones (:class:`.rig_map.RotationModes`), one ``foreach_set`` per rotation property in
+    use (the unmapped bones' values as the probe left them, read once; a property few bones of a large rig use
+    is set bone by bone, :data:`HELD_BULK_RATIO`) and the root mover's location (whose write tags the pose for the depsgraph). While it runs the rig is held as the maths assumes (:class:`_Probe`: its action
     detached, Rigify's switches at FK, every pose bone at rest except the driven ones); :meth:`stop` restores
     its action, switches and pose. Rest pose, rolls, constraints and bind are never written.
     """
@@ -331,10 +331,10 @@ class LiveRig:
         self._kernel = self.plan.solver.kernel()
         self._modes = rig_map.RotationModes(self.plan.modes)
         self._x = rot.identity((body.N_SEGMENTS + 1,))  # the frame's orientations, then the identity
-        self._writes = pose_writes(target, self.plan.bones, self._modes.props)
         self._mover = self.plan.mover
         self._root = self.plan.root_affine()
         self._held = _Probe(target, self.plan.bones, self.plan.mapping.props).__enter__()
+        self._writes = pose_writes(target, self.plan.bones, self._modes.props, held=True)  # after the probe: at rest
 
     @property
     def target(self) -> bpy.types.Object:
@@ -364,37 +364,48 @@ class LiveRig:
 #: ``foreach_set`` over every pose bone ~0.3 ms (~0.4 µs a bone); its 18 quaternion bones bone by bone
 #: took the rig's whole write from p50 0.74 to 0.48 ms.
 BULK_RATIO = 25
+#: The same for a held rig (:class:`LiveRig`: its other bones stay as they were when the write was planned),
+#: whose bulk write is a ``foreach_set`` alone: ~0.1 ms over Rigify's 706 bones (~0.15 µs a bone), against
+#: ~0.19 ms for its 18 quaternion bones one by one; its 2 Euler bones stay one by one (0.02 against 0.1 ms).
+HELD_BULK_RATIO = 60
 
 
 @dataclass
 class PoseWrite:
     """One rotation property written: in bulk, its ``foreach`` buffer ``flat`` (float32, every pose bone), the
-    ``view [bones, width]`` of it, the pose-bone rows ``at`` it sets and ``whole`` when they are every bone
-    (nothing to read back first); else (``flat`` None) bone by bone, the pose bones ``names``."""
+    ``view [bones, width]`` of it, the pose-bone rows ``at`` it sets and ``read_back`` when the other bones'
+    values must be read first (not when ``at`` is every bone, nor on a held rig); else (``flat`` None) bone by
+    bone, the pose bones ``names``."""
 
     prop: str
     flat: np.ndarray | None
     view: np.ndarray | None
     at: np.ndarray
-    whole: bool
+    read_back: bool
     names: list
 
 
-def pose_writes(obj: bpy.types.Object, bones: list[str], props) -> list[PoseWrite]:
+def pose_writes(obj: bpy.types.Object, bones: list[str], props, held: bool = False) -> list[PoseWrite]:
     """The :class:`PoseWrite` of each ``(property, width, rows)`` of :attr:`.rig_map.RotationModes.props`;
     ``rows`` index ``bones`` (pose-bone names of ``obj``). Bulk unless few of the rig's bones use it
-    (:data:`BULK_RATIO`)."""
+    (:data:`BULK_RATIO`). ``held``: nothing but these writes poses ``obj`` while they are used (a live rig
+    held by :class:`_Probe`), so the other bones' values are read once, here, not before every write
+    (:data:`HELD_BULK_RATIO`)."""
     names = obj.pose.bones.keys()
     index = np.array([names.index(b) for b in bones], dtype=int)
+    ratio = HELD_BULK_RATIO if held else BULK_RATIO
     out = []
     for prop, width, rows in props:
         at = index[rows]
         sub = [bones[r] for r in rows]
-        if len(rows) * BULK_RATIO < len(names):
+        if len(rows) * ratio < len(names):
             out.append(PoseWrite(prop, None, None, at, False, sub))
             continue
         flat = np.zeros(len(names) * width, dtype=np.float32)
-        out.append(PoseWrite(prop, flat, flat.reshape(-1, width), at, len(set(at.tolist())) == len(names), sub))
+        whole = len(set(at.tolist())) == len(names)
+        if held and not whole:
+            obj.pose.bones.foreach_get(prop, flat)
+        out.append(PoseWrite(prop, flat, flat.reshape(-1, width), at, not (whole or held), sub))
     return out
 
 
@@ -409,7 +420,7 @@ def write_rotations(pose_bones, writes: list[PoseWrite], values: list[np.ndarray
             for name, v in zip(w.names, vals.tolist()):
                 setattr(pose_bones[name], w.prop, v)
             continue
-        if not w.whole:
+        if w.read_back:
             pose_bones.foreach_get(w.prop, w.flat)
         w.view[w.at] = vals
         pose_bones.foreach_set(w.prop, w.flat)

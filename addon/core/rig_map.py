@@ -33,6 +33,8 @@ segment ``s`` with evaluated rest rotation ``W_b``:
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -295,6 +297,10 @@ _FORMS = (_hom_matrix(_E[:, None] + _E[None]) - _hom_matrix(_E)[:, None] - _hom_
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
+#: :class:`EulerRows` converts this many rows or fewer one by one (:meth:`EulerRows._few`).
+FEW_ROWS = 4
+
+
 class EulerRows:
     """Unit quaternions ``[n, 4]`` → Blender Euler angles ``[n, 3]`` (x, y, z), each row in its own ``orders[r]``
     (``XYZ`` … ``ZYX``, Blender's: the first axis applied first), in a handful of array ops for all rows.
@@ -315,9 +321,12 @@ class EulerRows:
         self._forms = forms.reshape(n, 5, 16)
         rows = np.arange(n) * 3
         self._at = (rows + i, rows + j, rows + k)
+        self._axes = [(int(a), int(b), int(c), float(g)) for a, b, c, g in zip(i, j, k, s)]
 
     def __call__(self, q: np.ndarray) -> np.ndarray:
         n = len(self.orders)
+        if n <= FEW_ROWS:
+            return self._few(q)
         outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16, 1)
         e = np.matmul(self._forms, outer)[..., 0]  # [n, 5]
         sb = np.clip(e[:, 0], -1.0, 1.0)
@@ -332,6 +341,27 @@ class EulerRows:
 
             for r in np.flatnonzero(lock):
                 out[r] = quat_to_euler(q[r], self.orders[r])
+        return out
+
+    def _few(self, q: np.ndarray) -> np.ndarray:
+        """The same angles row by row in plain floats: for a few rows (a live frame of a rig with two Euler
+        bones) cheaper than the array ops, whose cost here is their number, not their size."""
+        out = np.empty((len(self.orders), 3))
+        for r, ((i, j, k, s), (w, x, y, z)) in enumerate(zip(self._axes, q.tolist())):
+            ww, xx, yy, zz = w * w, x * x, y * y, z * z
+            xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+            m = ((ww + xx - yy - zz, 2.0 * (xy - wz), 2.0 * (xz + wy)),
+                 (2.0 * (xy + wz), ww - xx + yy - zz, 2.0 * (yz - wx)),
+                 (2.0 * (xz - wy), 2.0 * (yz + wx), ww - xx - yy + zz))
+            sb = min(1.0, max(-1.0, s * m[i][k]))
+            if 1.0 - sb * sb < 1e-13:
+                from .action_smoothing import quat_to_euler
+
+                out[r] = quat_to_euler(q[r], self.orders[r])
+                continue
+            out[r, i] = math.atan2(-s * m[j][k], m[k][k])
+            out[r, j] = math.asin(sb)
+            out[r, k] = math.atan2(-s * m[i][j], m[i][i])
         return out
 
 

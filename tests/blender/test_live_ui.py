@@ -210,6 +210,11 @@ def test_live_frames_drive_a_character_rig_and_give_it_back(scene, kind, request
     rig.pose.bones[posed].rotation_mode = "QUATERNION"
     rig.pose.bones[posed].rotation_quaternion = (0.9, 0.3, 0.2, 0.1)
     kept = np.array(rig.pose.bones[posed].matrix_basis)
+    driven = set(apply_rig.plan(rig, body.default_offsets()).bones)
+    others = [pb for pb in rig.pose.bones if pb.name not in driven and pb.rotation_mode == "QUATERNION"][:5]
+    assert others
+    for pb in others:  # the user's pose of bones not driven: held at rest while live, given back after
+        pb.rotation_quaternion = (0.8, 0.0, 0.6, 0.0)
     switch = ("thigh_parent.L", "IK_FK")
     if kind == "rigify":
         rig.pose.bones[switch[0]][switch[1]] = 0.0  # the rig's own setting: IK
@@ -237,12 +242,17 @@ def test_live_frames_drive_a_character_rig_and_give_it_back(scene, kind, request
                       f"{len(poses)} frames")
         assert errs.max() < 2.0, errs
         assert rig.animation_data.action is None  # held: the live pose shows over no action
+        assert not set(pb.name for pb in others) & set(live.plan.bones)
+        for pb in others:
+            np.testing.assert_allclose(pb.rotation_quaternion[:], (1.0, 0.0, 0.0, 0.0), atol=1e-6)
         s.rig = None  # cleared while connected: given back
     finally:
         live_ui._state.update(session=None, target="")
         live_ui.stop_rig()
     assert live_ui._state["rig"] is None and rig.animation_data.action == idle
     np.testing.assert_allclose(np.array(rig.pose.bones[posed].matrix_basis), kept, atol=1e-6)
+    for pb in others:
+        np.testing.assert_allclose(pb.rotation_quaternion[:], (0.8, 0.0, 0.6, 0.0), atol=1e-6)
     if kind == "rigify":
         assert rig.pose.bones[switch[0]][switch[1]] == pytest.approx(0.0)
     assert_rest_unchanged(rig, before, before_rolls)

@@ -37,9 +37,20 @@ def test_euler_rows_match_quat_to_euler(order):
     np.testing.assert_allclose(got, quat_to_euler(q, order), atol=1e-9)
 
 
-def test_euler_rows_mixed_orders_and_gimbal_lock():
-    orders = ["XYZ", "ZYX", "YZX", "XYZ"]
-    q = _unit(4)
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_euler_rows_few_rows_equal_the_array_path(order):
+    """A live frame's few Euler bones go row by row in plain floats: the same angles as the array ops."""
+    q = _unit(rig_map.FEW_ROWS + 40)
+    many = rig_map.EulerRows([order] * len(q))(q)
+    few = np.concatenate([rig_map.EulerRows([order] * rig_map.FEW_ROWS)(q[s:s + rig_map.FEW_ROWS])
+                          for s in range(0, len(q), rig_map.FEW_ROWS)])
+    np.testing.assert_allclose(few, many, atol=1e-12)
+
+
+@pytest.mark.parametrize("repeat", [1, 3])  # the row-by-row path and the array path
+def test_euler_rows_mixed_orders_and_gimbal_lock(repeat):
+    orders = ["XYZ", "ZYX", "YZX", "XYZ"] * repeat
+    q = _unit(len(orders))
     q[3] = rot.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.pi / 2)  # XYZ's middle angle at 90°
     got = rig_map.EulerRows(orders)(q)
     for r, o in enumerate(orders):
