@@ -25,7 +25,7 @@ from bpy.props import CollectionProperty, EnumProperty, IntProperty, PointerProp
 from ..core import body, rig_map
 from ..core import rotations as rot
 from ..core.take import SampleMap, TakeError
-from . import armature, bake, cleanup, importer
+from . import armature, bake, cleanup, compat, importer
 
 _TURN = rot.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(60.0))
 
@@ -231,9 +231,18 @@ def plan(target: bpy.types.Object, offsets_m: np.ndarray, mapping=None) -> RigPl
                    rest_chain(target, bones), mover, frame, scale, m, offsets_m)
 
 
+def stored_as_samples(obj: bpy.types.Object) -> bool:
+    """``obj``'s action holds its pose as F-curve samples (a long take's import, :data:`.bake.STORE_AUTO`)."""
+    ch = compat.channels(obj)
+    return ch is not None and any(bake.is_sampled(fc) for fc in ch.fcurves)
+
+
 def apply(context, source: bpy.types.Object, target: bpy.types.Object, mapping=None,
-          action_name: str | None = None) -> ApplyResult:
-    """Bake ``source``'s estimate (a SparsePose estimate armature) onto ``target``; see the module docstring."""
+          action_name: str | None = None, samples: bool | None = None) -> ApplyResult:
+    """Bake ``source``'s estimate (a SparsePose estimate armature) onto ``target``; see the module docstring.
+
+    ``samples``: the rig's curves as F-curve samples (None: as the source stores its own, so an hour-long
+    take stays as small on the rig as on the estimate)."""
     t0 = time.perf_counter()
     if source is None or source.sparsepose.role != armature.ROLE_ESTIMATE:
         raise TakeError("the source is not a SparsePose estimate armature")
@@ -263,7 +272,10 @@ def apply(context, source: bpy.types.Object, target: bpy.types.Object, mapping=N
                 channels = channels + bake.location_channels(b, np.zeros((n, 3)))
     if root is not None and mover is not None:
         channels = channels + bake.location_channels(mover, p.root_location(root))
-        notes.append(f"root motion on {mover}, scaled by the leg length ×{p.scale:.3g}")
+        take_leg = rig_map.estimate_leg_length(est.offsets_m)
+        rig_leg = p.scale * take_leg * float(np.mean(target.matrix_world.to_scale()))  # in the scene, metres
+        notes.append(f"root motion on {mover}, scaled to the rig's leg length ({rig_leg:.2f} m in the scene "
+                     f"against the take's {take_leg:.2f} m)")
     if rm.props:
         channels = channels + bake.constant_channels(
             {f'pose.bones["{b}"]["{p}"]': v for (b, p), v in rm.props.items()}, channels.values.shape[1])
@@ -273,7 +285,10 @@ def apply(context, source: bpy.types.Object, target: bpy.types.Object, mapping=N
         notes.append(kept)
     frames = float(s.frame_start) + np.arange(channels.values.shape[1], dtype=float)
     name = action_name or est.take.name or source.name
-    action = bake.write(target, frames, channels, new_action=True, action_name=name)
+    samples = stored_as_samples(source) if samples is None else samples
+    action = bake.write(target, frames, channels, new_action=True, action_name=name, samples=samples)
+    if samples:
+        notes.append(bake.SAMPLES_NOTE)
     if rm.note:
         notes.append(rm.note)
     # The record goes on the action SparsePose just made, never on the user's rig.

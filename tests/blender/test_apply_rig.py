@@ -189,6 +189,10 @@ def test_apply_to_a_cc_base_rig_with_a_skinned_mesh(scene, shared_data, capfd):
     assert mapping["LeftUpperLeg"] == "CC_Base_L_Thigh" and mapping["Pelvis"] == "CC_Base_Hip"
     out = capfd.readouterr().out
     assert "previous action '001_01' kept with a fake user" in out and "root motion on CC_Base_Hip" in out
+    # the leg lengths said in the scene's metres (this rig is Blender's BVH import at Scale 1: centimetres as units)
+    est_leg = rig_map.estimate_leg_length(state.get(source).offsets_m)
+    rig_leg = rig_map.leg_length({s: np.array(rig.data.bones[b].head_local) for s, b in mapping.items()})
+    assert f"({rig_leg:.2f} m in the scene against the take's {est_leg:.2f} m)" in out
 
 
 def test_apply_to_a_mixamo_rig_in_its_own_rest_pose(scene, shared_data, capfd):
@@ -307,6 +311,27 @@ def test_a_one_minute_take_applies_in_under_a_second(scene, shared_data):
     line = "one-minute take (3600 frames) applied in " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in times.items())
     record_figure(line)
     assert max(times.values()) < 1.0
+
+
+def test_a_take_stored_as_samples_applies_as_samples(scene, shared_data, capfd):
+    """A long take's estimate holds F-curve samples (12 bytes a frame): the rig gets samples too, posed the same."""
+    from addon.blender import bake, importer
+    from addon.core import pipeline
+    from scripts.devkit import synthetic
+
+    est = pipeline.estimate(synthetic.walking_take(seconds=10.0), importer.load_model(), "rts")
+    source = importer.build(bpy.context, est, importer.ImportOptions(mode="rts", curves=bake.STORE_SAMPLES),
+                            source="").obj
+    assert apply_rig.stored_as_samples(source)
+    rig = mixamo_rig(shared_data)
+    res = apply_rig.apply(bpy.context, source, rig)
+    curves = [fc for fc in compat.channels(rig).fcurves if fc.data_path.startswith("pose.bones")]
+    assert curves and all(bake.is_sampled(fc) and len(fc.keyframe_points) == 0 for fc in curves)
+    assert len(curves[0].sampled_points) == est.n_frames
+    assert bake.SAMPLES_NOTE in res.notes
+    mapping = json.loads(res.action["sparsepose_mapping"])
+    errs = direction_errors(rig, source, mapping, range(0, est.n_frames, 37), mapping)
+    assert errs.max() < 2.0, errs.max(axis=0)
 
 
 UE4 = {"Hips": "pelvis", "LeftHip": "thigh_l", "LeftKnee": "calf_l", "LeftAnkle": "foot_l", "LeftToe": "ball_l",
