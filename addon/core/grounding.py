@@ -31,6 +31,11 @@ Definitions (docs/method.md, "Grounded motion"):
   planted throughout, so a hop is shown as a crouch on the floor and a run's flight is carried
   by the lower foot's motion, not ballistically.
 * **Gaps** (a dropped sensor, ``valid`` False): the contacts hold their last valid state.
+* **Leg pin** (:func:`pin_legs`, the ``contacts`` root mode offline): the root keeps one planted foot still;
+  when both are down each would slide by part of the legs' disagreement, so each foot is also held against
+  its own slide of the last :data:`PIN_LEAK_S` by re-aiming its thigh and shin (two-bone IK), and let go
+  after it lifts. The live step shows the root solve without it (its cost would not fit the live budget);
+  the take baked at Stop has it.
 
 One definition, two forms with the same numbers (to rounding, tested): :func:`solve` over a whole take
 (vectorised, zero lag: each frame needs only itself and the one before) and :class:`RootStep`
@@ -64,6 +69,15 @@ SPEED_SMOOTHING_S = 0.1
 #: Support fades from 1 to 0 as the lowest sole point rises from this far (× leg length) below the
 #: pelvis (standing ≈ 1.05, a crouched walk ≈ 0.8, sitting on a chair ≈ 0.55).
 SUPPORT_RATIO = (0.75, 0.6)
+#: Leg pinning (:func:`pin_legs`): a foot's hold grows from its contact ``PIN_FROM`` to full at ``PIN_FULL``, is
+#: let go with this time constant (s) once the foot lifts, and moves the ankle at most ``PIN_MAX_M``. Chosen on
+#: the cross-validation folds' held-out subjects (``python -m scripts.devkit.contact_tuning --folds D --pin``).
+PIN_FROM, PIN_FULL = 0.05, 0.35
+PIN_RELEASE_S = 0.3
+#: ... and while the foot stays down the hold leaks with this time constant (s): a foot is held against its
+#: slide of about the last two seconds, so a long stand's slow slides do not add up into bent legs.
+PIN_LEAK_S = 2.0
+PIN_MAX_M = 0.15
 
 #: The root modes (one table for every surface): name → (label, description).
 ROOT_MODES: dict[str, tuple[str, str]] = {
@@ -129,13 +143,14 @@ def _frame_sole_points(q: np.ndarray, segs: np.ndarray, vecs: np.ndarray) -> np.
     return np.stack((ankle + r[:, 3], ankle + r[:, 4]), axis=1)
 
 
-def sole_points(quats: np.ndarray, offsets_m: np.ndarray) -> np.ndarray:
-    """``[..., 2, 2, 3]``: (left, right) × (heel, ball) relative to the pelvis origin, world axes (m)."""
+def sole_points(quats: np.ndarray, offsets_m: np.ndarray, joints: bool = False) -> np.ndarray:
+    """``[..., 2, 2, 3]``: (left, right) × (heel, ball) relative to the pelvis origin, world axes (m).
+    ``joints``: ``[..., 2, 5, 3]``, the hip, knee and ankle ahead of them (what :func:`pin_legs` aims)."""
     q = np.asarray(quats, dtype=float)
     o = np.asarray(offsets_m, dtype=float)
     heel_drop = np.array([0.0, 0.0, -HEEL_FRACTION * body.body_height(o)])
     if q.ndim == 2:
-        return _frame_sole_points(q, *_leg_vectors(o))
+        return sole_points(q[None], o, joints)[0] if joints else _frame_sole_points(q, *_leg_vectors(o))
     # the seven segments the legs need, component-major: each component one contiguous [F] array
     used = sorted({s for leg in _LEGS for s in (0,) + leg[:3]})
     flat = np.take(q, used, axis=-2).reshape(-1, 4 * len(used))
@@ -144,14 +159,20 @@ def sole_points(quats: np.ndarray, offsets_m: np.ndarray) -> np.ndarray:
         g[:, s:s + _CHUNK] = flat[s:s + _CHUNK].T
     g = g.reshape((len(used), 4) + q.shape[:-2])
     seg = {s: g[i] for i, s in enumerate(used)}
-    out = np.empty(q.shape[:-2] + (2, 2, 3))
+    first = 3 if joints else 0
+    out = np.empty(q.shape[:-2] + (2, first + 2, 3))
     for f, (up, lo, ft, toe) in enumerate(_LEGS):
         # pelvis → hip, thigh → knee, shank → ankle, then foot → heel and foot → ball
-        ankle = [a + b + c for a, b, c in zip(_rotate_fixed(seg[0], o[up]), _rotate_fixed(seg[up], o[lo]),
-                                             _rotate_fixed(seg[lo], o[ft]))]
+        hip = _rotate_fixed(seg[0], o[up])
+        knee = [a + b for a, b in zip(hip, _rotate_fixed(seg[up], o[lo]))]
+        ankle = [a + b for a, b in zip(knee, _rotate_fixed(seg[lo], o[ft]))]
+        if joints:
+            for i, point in enumerate((hip, knee, ankle)):
+                for c in range(3):
+                    out[..., f, i, c] = point[c]
         for i, v in enumerate((heel_drop, o[toe])):
             for c, (base, r) in enumerate(zip(ankle, _rotate_fixed(seg[ft], v))):
-                out[..., f, i, c] = base + r
+                out[..., f, first + i, c] = base + r
     return out
 
 
@@ -229,17 +250,18 @@ def _contact_steps(pts: np.ndarray, leg_m: float, fps: float) -> tuple[np.ndarra
 
 
 def solve(quats: np.ndarray, offsets_m: np.ndarray, fps: float, valid: np.ndarray | None = None,
-          start_xy: np.ndarray | None = None) -> Grounding:
+          start_xy: np.ndarray | None = None, points: np.ndarray | None = None) -> Grounding:
     """Root path and contacts of a whole take (``quats [F, 23, 4]`` global, smoothed) on the body ``offsets_m``.
 
     ``valid [F]``: False where the pose is bridged over a sensor gap (the contacts hold, the root
     keeps its recent velocity). ``start_xy``: the pelvis's horizontal position at frame 0 (default 0).
+    ``points``: the take's :func:`sole_points` (``joints`` or not) when already computed.
     """
     q = np.asarray(quats, dtype=float)
     n = q.shape[0]
     if n == 0:
         return Grounding(np.zeros((0, 3)), np.zeros((0, 2)))
-    pts = sole_points(q, offsets_m)
+    pts = sole_points(q, offsets_m) if points is None else points[..., -2:, :]
     step, contacts, recent = _contact_steps(pts, leg_length(offsets_m), fps)
     if valid is not None and not np.all(valid):
         v = np.asarray(valid, bool)
@@ -251,6 +273,109 @@ def solve(quats: np.ndarray, offsets_m: np.ndarray, fps: float, valid: np.ndarra
     np.cumsum(root[:, :2], axis=0, out=root[:, :2])  # a running sum in the step form's order (the same bits)
     root[:, 2] = -pts[..., 2].min(axis=(-1, -2))
     return Grounding(root, contacts)
+
+
+def pin_legs(quats: np.ndarray, offsets_m: np.ndarray, root_m: np.ndarray, contacts: np.ndarray, fps: float,
+             copy: bool = True, points: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(quats [F, 23, 4], root [F, 3])``: the take with each planted foot held where it stands (the ``contacts``
+    root mode, offline: the live step shows the root solve alone), the root's height again putting the lowest
+    sole point on the floor.
+
+    The root keeps one planted foot still; when both feet are down (double support) the two legs of the
+    estimate rarely agree, and each foot would slide by part of the difference. Each foot's hold
+    (:data:`PIN_FROM` … :data:`PIN_FULL` of its contact) is the world displacement of its contact point
+    (heel-to-ball roll weighted as in the root solve) it should not have made, summed while it is down and let
+    go over :data:`PIN_RELEASE_S` after it lifts; the thigh and shin are re-aimed (two-bone IK in the plane of
+    the knee) so the ankle moves by it, at most :data:`PIN_MAX_M`. Feet, toes and everything else keep their
+    orientations; a foot that does not slide is not changed (to rounding). Causal: each frame needs only the
+    frames before it. ``copy=False``: the legs are re-aimed in ``quats`` itself (a float64 array the caller owns);
+    ``points``: ``sole_points(quats, offsets_m, joints=True)`` when already computed (the root solve's).
+    """
+    q = np.array(quats, dtype=float) if copy else np.asarray(quats, dtype=float)
+    root = np.array(root_m, dtype=float)
+    n = q.shape[0]
+    if n < 2:
+        return q, root
+    o = np.asarray(offsets_m, dtype=float)
+    pts = sole_points(q, o, joints=True) if points is None else points  # [F, 2, 5, 3]: hip, knee, ankle, heel, ball
+    _, _, a = _height_terms(pts[:, :, 3:], leg_length(offsets_m))
+    a = a / np.maximum(a.sum(axis=-1, keepdims=True), 1e-12)  # the roll weights (0 without support)
+    world = pts[:, :, 3:, :2] + np.asarray(root_m, float)[:, None, None, :2]
+    slide = np.zeros((n, 2, 2))
+    slide[1:] = (a[1:, ..., None] * (world[1:] - world[:-1])).sum(axis=-2)
+    g = np.clip((np.asarray(contacts, float) - PIN_FROM) / (PIN_FULL - PIN_FROM), 0.0, 1.0)
+    hold = hold_offsets(g[..., None] * slide, g > 0.0, math.exp(-1.0 / (fps * PIN_RELEASE_S)),
+                        math.exp(-1.0 / (fps * PIN_LEAK_S)))
+    size = np.linalg.norm(hold, axis=-1, keepdims=True)
+    hold *= np.minimum(1.0, PIN_MAX_M / np.maximum(size, 1e-12))
+    lowest = np.empty((n, 2))
+    for f, (up, lo, ft, _) in enumerate(_LEGS):
+        hip, knee, ankle = pts[:, f, 0], pts[:, f, 1], pts[:, f, 2]
+        target = ankle.copy()
+        target[:, :2] += hold[:, f]
+        q[:, up], q[:, lo] = two_bone(q[:, up], q[:, lo], hip, knee, ankle, target)
+        # the foot keeps its orientation, so its soles move with the ankle (a target out of reach lifts it)
+        lift = hip[:, 2] + _rotate_fixed(q[:, up].T, o[lo])[2] + _rotate_fixed(q[:, lo].T, o[ft])[2] - ankle[:, 2]
+        lowest[:, f] = pts[:, f, 3:, 2].min(axis=-1) + lift
+    root[:, 2] = -lowest.min(axis=-1)
+    return q, root
+
+
+def hold_offsets(push: np.ndarray, held: np.ndarray, decay: float, leak: float = 1.0) -> np.ndarray:
+    """``o_t = leak · o_{t-1} − push_t`` on frames ``held [F, K]``, ``o_t = decay · o_{t-1}`` on the others (``o``
+    starts at 0; ``push [F, K, D]``, 0 < ``decay``, ``leak`` ≤ 1): a linear recurrence, scanned in blocks short
+    enough that the running products stay above e⁻⁸ (so the division by them loses no precision)."""
+    n = held.shape[0]
+    a = np.where(held, leak, decay)
+    b = np.where(held[..., None], -push, 0.0)
+    block = max(1, int(8.0 / -math.log(min(decay, leak))) if min(decay, leak) < 1.0 else n)
+    out = np.empty(push.shape)
+    carry = np.zeros(push.shape[1:])
+    for s in range(0, n, block):
+        p = np.cumprod(a[s:s + block], axis=0)[..., None]
+        out[s:s + block] = p * (carry + np.cumsum(b[s:s + block] / p, axis=0))
+        carry = out[min(s + block, n) - 1]
+    return out
+
+
+def two_bone(q_upper: np.ndarray, q_lower: np.ndarray, hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray,
+             target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global thigh and shin orientations ``[F, 4]`` that put the ankle on ``target`` (``[F, 3]``, clipped to the
+    leg's reach): the knee bends in its own plane by the change the law of cosines asks for, then the leg swings
+    about the hip by the shortest arc. Where ``target`` is the ankle the orientations come back unchanged."""
+    thigh, shin = knee - hip, ankle - knee
+    l1, l2 = _norm(thigh), _norm(shin)
+
+    def flexion(d: np.ndarray) -> np.ndarray:
+        return np.pi - np.arccos(np.clip((l1 * l1 + l2 * l2 - d * d) / (2.0 * l1 * l2), -1.0, 1.0))
+
+    axis = np.cross(thigh, shin)
+    norm = _norm(axis)
+    straight = norm <= 1e-9
+    axis /= np.maximum(norm, 1e-12)[:, None]
+    if straight.any():  # a straight leg bends about the thigh's own left axis
+        axis[straight] = rot.rotate(q_upper[straight], np.array([1.0, 0.0, 0.0]))
+    bend = _turn(axis, flexion(_norm(target - hip)) - flexion(_norm(ankle - hip)))
+    reached = knee + rot.rotate(bend, shin) - hip
+    want = target - hip
+    cross = np.cross(reached, want)
+    sin = _norm(cross)
+    cross /= np.maximum(sin, 1e-12)[:, None]  # no turn where the two agree (the axis is then unused)
+    swing = _turn(cross, np.arctan2(sin, np.einsum("fi,fi->f", reached, want)))
+    return rot.multiply(swing, q_upper), rot.multiply(swing, rot.multiply(bend, q_lower))
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("fi,fi->f", v, v))
+
+
+def _turn(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Quaternions ``[F, 4]`` of ``angle`` about unit ``axis [F, 3]`` (0 about a zero axis: the identity)."""
+    half = 0.5 * angle
+    out = np.empty((len(angle), 4))
+    out[:, 0] = np.cos(half)
+    out[:, 1:] = axis * np.sin(half)[:, None]
+    return out
 
 
 def lock_steps(points: np.ndarray, root_step: np.ndarray, fps: float, leg_m: float) -> Grounding:

@@ -166,7 +166,12 @@ def resmooth(est: Estimate, mode: str, strength: float | None = None, root: str 
         strength = modes.default_strength(mode, est.strength_defaults)
     quats = global_quats(smoothed_outputs(est, mode, [float(strength)])[0] if smoothed is None else np.array(smoothed))
     start = None if est.source_root_m is None else est.source_root_m[0]
-    ground = grounding.solve(quats, est.offsets_m, est.fps, valid=est.network.valid, start_xy=start)
+    pts = grounding.sole_points(quats, est.offsets_m, joints=True) if root == "contacts" else None
+    ground = grounding.solve(quats, est.offsets_m, est.fps, valid=est.network.valid, start_xy=start, points=pts)
+    if root == "contacts":  # the legs hold the planted feet (a borrowed or held root would pull them apart)
+        quats, pinned_root = grounding.pin_legs(quats, est.offsets_m, ground.root_m, ground.contacts, est.fps,
+                                                copy=False, points=pts)
+        ground = grounding.Grounding(pinned_root, ground.contacts)
     if root == "reference":
         shown = est.source_root_m
     elif root == "in_place":

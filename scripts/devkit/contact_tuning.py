@@ -10,7 +10,8 @@ the root is solved again on the same poses and scored with the project's ground 
 over the reference's planted frames (as a ratio to the reference's own skate on the same frames) and the
 median root drift per metre of the takes that walk at least ``metrics.MIN_PATH_M``. It also splits the shipped
 solve's skate by what the estimate itself believes on those frames (both feet planted, this foot alone, this
-foot not planted: contact below 0.5).
+foot not planted: contact below 0.5). ``--pin``: the same for :func:`addon.core.grounding.pin_legs` (the legs
+re-aimed so planted feet hold), with the knee error beside the skate, over a small grid of its constants.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from addon.core import grounding, metrics, pipeline, sensors  # noqa: E402
+from addon.core import body, grounding, metrics, pipeline, sensors  # noqa: E402
 from addon.core.network import Model  # noqa: E402
 from scripts.devkit.evaluation import with_sensors  # noqa: E402
 from scripts.training import cv, dataset  # noqa: E402
@@ -51,7 +52,7 @@ def estimates(folds: Path, seed: int = 0, log=print) -> list[dict]:
             for i, t in enumerate(takes):
                 if t.root_pos_m is None:
                     continue
-                e = pipeline.estimate(with_sensors(t, noise, seed + 17 * i + k), model, "rts", root="contacts")
+                e = pipeline.estimate(with_sensors(t, noise, seed + 17 * i + k), model, "rts", root="in_place")  # not pinned
                 ref_root = e.source_root_m
                 planted = metrics.planted_frames(e.reference_quats, e.reference_offsets_m, ref_root, e.fps,
                                                  e.reference_positions_m)
@@ -107,6 +108,52 @@ def skate_split(rows: list[dict]) -> dict:
             for k, (v, n) in acc.items()}
 
 
+#: :func:`pin_legs`'s constants tried with ``--pin`` (PIN_FROM, PIN_FULL, PIN_RELEASE_S, PIN_LEAK_S).
+PIN_GRID = [(0.3, 0.7, 0.15, 2.0), (0.1, 0.5, 0.3, 2.0), (0.05, 0.35, 0.3, 1e9), (0.05, 0.35, 0.3, 1.0),
+            (0.05, 0.35, 0.3, 0.5)]
+_PIN_NAMES = ("PIN_FROM", "PIN_FULL", "PIN_RELEASE_S", "PIN_LEAK_S")
+_KNEES = [body.INDEX["LeftLowerLeg"], body.INDEX["RightLowerLeg"]]
+
+
+def pin_scores(rows: list[dict], pin: bool = True) -> dict:
+    """Pooled skate (m/s) and knee error (m, the pose at the reference's root) with or without the leg pin."""
+    speed_sum = count = knee_sum = knee_n = jit = 0.0
+    for r in rows:
+        gr = grounding.solve(r["quats"], r["offsets"], r["fps"], valid=r["valid"], start_xy=r["ref_root"][0])
+        q, root = grounding.pin_legs(r["quats"], r["offsets"], gr.root_m, gr.contacts, r["fps"]) if pin else (
+            r["quats"], gr.root_m)
+        ankles, _ = metrics._ankles_and_soles(q, r["ref_off"], root)
+        sp = np.zeros(r["planted"].shape)
+        sp[1:] = np.linalg.norm(np.diff(ankles[..., :2], axis=0), axis=-1) * r["fps"]
+        speed_sum += float(sp[r["planted"]].sum())
+        count += int(r["planted"].sum())
+        pe = metrics.positions(q, r["ref_off"], r["ref_root"])
+        ke = np.linalg.norm(pe[:, _KNEES] - r["ref_pos"][:, _KNEES], axis=-1)
+        knee_sum += float(ke.sum())
+        knee_n += ke.size
+        jit += metrics.jitter_knee_pelvis(q, r["ref_off"], r["ref_root"], r["fps"]) / len(rows)
+    return {"skate_m_s": speed_sum / count, "knee_error_m": knee_sum / knee_n, "jitter_knee_pelvis": jit}
+
+
+def pin_sweep(rows: list[dict], log=print) -> list[dict]:
+    out = [{"setting": "no pin", **pin_scores(rows, pin=False)}]
+    shipped = tuple(getattr(grounding, k) for k in _PIN_NAMES)
+    for setting in [shipped] + [g for g in PIN_GRID if g != shipped]:
+        for k, v in zip(_PIN_NAMES, setting):
+            setattr(grounding, k, v)
+        a, b, tau, leak = setting
+        try:
+            out.append({"setting": f"pin {a}-{b}, release {tau} s, leak {leak:g} s"
+                        + (" (shipped)" if setting == shipped else ""), **pin_scores(rows)})
+        finally:
+            for k, v in zip(_PIN_NAMES, shipped):
+                setattr(grounding, k, v)
+    for r in out:
+        log(f"{r['setting']}: skate {r['skate_m_s']:.4f} m/s, knee error {r['knee_error_m']:.4f} m, "
+            f"pelvis-frame knee jitter {r['jitter_knee_pelvis']:.0f} m/s³")
+    return out
+
+
 def sweep(rows: list[dict], log=print) -> list[dict]:
     results = [{"setting": "shipped", **score(rows)}]
     log(f"shipped: {results[0]}")
@@ -130,8 +177,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--folds", type=Path, required=True)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--pin", action="store_true", help="the leg pin's constants instead of the root solve's")
     a = ap.parse_args(argv)
     rows = estimates(a.folds)
+    if a.pin:
+        res = pin_sweep(rows)
+        if a.json:
+            a.json.write_text(json.dumps(res, indent=1))
+        return 0
     split = skate_split(rows)
     for k, v in split.items():
         print(f"{k}: {v['frames_share']:.1%} of the planted frames, ankle {v['mean_speed_m_s']:.3f} m/s, "

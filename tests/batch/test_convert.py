@@ -463,7 +463,7 @@ def test_root_modes_from_the_cli(tmp_path, synthetic_walk, model_path):
     proc = run_cli(bvh, "--out", tmp_path / "full", "--model", model_path, "--report")
     assert proc.returncode == 0, proc.stderr
     m = json.loads((tmp_path / "full" / "report.json").read_text())["takes"][0]["metrics"]
-    assert {"foot_skate_m_s", "root_drift_m_per_m", "floor_penetration_m"} <= set(m) and m["floor_penetration_m"] == 0.0
+    assert {"foot_skate_m_s", "root_drift_m_per_m", "floor_penetration_m"} <= set(m) and m["floor_penetration_m"] < 1e-12
 
 
 def _cli():

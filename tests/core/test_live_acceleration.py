@@ -76,7 +76,7 @@ def test_live_poses_are_the_offline_pipelines_with_an_acceleration_model(tmp_pat
     st = session.status()
     assert st.note.startswith("acceleration on all 5 sensors: orientation + acceleration model accel_tiny")
     assert "samples lacked some acceleration" in st.acceleration and st.acceleration in "\n".join(st.lines())
-    est = pipeline.estimate(take, accel, mode="none", accel_model=None)
+    est = pipeline.estimate(take, accel, mode="none", accel_model=None, root="in_place")
     assert est.model_name == "accel_tiny"
     same_pose(live, est.quats)
     # the acceleration reached the network: the same frames without it give other poses
@@ -98,7 +98,7 @@ def test_frames_without_acceleration_fall_back_to_the_orientation_only_default(t
     note = session.status().note
     assert note.endswith("orientation-only model default instead of accel_tiny")
     assert ("no acceleration" in note) and (drop == "none" or "2 of 5 sensors (LeftForeArm, RightForeArm)" in note)
-    est = pipeline.estimate(take, accel, mode="none")  # offline gives way to the same default
+    est = pipeline.estimate(take, accel, mode="none", root="in_place")  # offline gives way to the same default
     assert est.model_name == "default"
     same_pose(live, est.quats)
 
@@ -154,7 +154,7 @@ def test_simulated_line_protocol_with_acceleration_gives_the_offline_pose(tmp_pa
     sim.close()
     assert sim.error == "" and session.error == ""
     assert session.estimator.model is accel and take.sensor_acc is not None
-    est = pipeline.estimate(take, accel, mode="none", accel_model=None)
+    est = pipeline.estimate(take, accel, mode="none", accel_model=None, root="in_place")
     assert len(live) == take.n_frames == sim.frames_sent
     # the line protocol's whole-µs clock puts a grid sample up to 1e-3 frame past a frame: live takes that frame
     # (no waiting for the next one), the recording's resampling steps 2e-5 of a frame towards the next one

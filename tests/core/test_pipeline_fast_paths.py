@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from addon.core import body, pipeline, smoothing
+from addon.core import body, grounding, pipeline, smoothing
 from addon.core import filter as kalman
 from scripts.devkit import synthetic
 from addon.core import rotations as rot
@@ -10,14 +10,19 @@ from addon.core.network import Model
 
 
 def _reference_resmooth(est, mode, strength):
-    """resmooth as first written: copy, replace the pelvis row, smooth, compose globally."""
+    """resmooth as first written: copy, replace the pelvis row, smooth, compose globally; then (the contacts
+    root mode) the root solve and the legs pinned."""
     z = est.network.rel_quats.copy()
     z[:, 0] = est.pelvis_quats
     out_z = smoothing.smooth(z, mode, strength, est.fps, est.filter_params,
                              variance=est.network.variance, valid=est.network.valid)
     pelvis = out_z[:, 0].copy()
     out_z[:, 0] = rot.identity()
-    return body.global_from_pelvis(out_z, pelvis)
+    q = body.global_from_pelvis(out_z, pelvis)
+    assert est.root_mode == "contacts"
+    g = grounding.solve(q, est.offsets_m, est.fps, valid=est.network.valid, start_xy=est.source_root_m[0]
+                        if est.source_root_m is not None else None)
+    return grounding.pin_legs(q, est.offsets_m, g.root_m, g.contacts, est.fps)[0]
 
 
 @pytest.fixture(scope="module")
