@@ -16,6 +16,7 @@ import bisect
 import itertools
 import json
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -66,9 +67,12 @@ class Journal:
     A write that fails (disk full, a removed drive) never raises: the file is cut back to its last
     whole row, the rows stay pending and the next flush tries again; :attr:`error` says what failed
     and :meth:`problem` what the journal holds (the recording in memory is complete either way).
+    Safe across threads (the pipeline thread writes and flushes, the one that stops the recording closes):
+    two flushes at once would write the same pending rows twice.
     """
 
     def __init__(self, path: str | Path, flush_s: float = 1.0, fsync: bool = True, acceleration: bool = False):
+        self._lock = threading.RLock()
         self.path = Path(path)
         self.header = HEADER_ACC if acceleration else HEADER
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -91,10 +95,12 @@ class Journal:
         """One row; ``acc`` is written only by a journal opened with ``acceleration``."""
         if self.header == HEADER_ACC and acc is None:
             acc = np.full((len(body.SENSORS), 3), np.nan)
-        self._pending.append(format_row(t, quats, valid, acc if self.header == HEADER_ACC else None) + "\n")
-        self._pending_rows += 1
-        self.rows += 1
-        self.maybe_flush()
+        row = format_row(t, quats, valid, acc if self.header == HEADER_ACC else None) + "\n"
+        with self._lock:
+            self._pending.append(row)
+            self._pending_rows += 1
+            self.rows += 1
+            self.maybe_flush()
 
     def problem(self) -> str:
         """What went wrong writing the journal ('' when nothing did)."""
@@ -108,11 +114,16 @@ class Journal:
 
     def maybe_flush(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
-        if now - self._last_flush >= self.flush_s:
-            self.flush()
-            self._last_flush = now
+        with self._lock:
+            if now - self._last_flush >= self.flush_s:
+                self._flush()
+                self._last_flush = now
 
     def flush(self) -> None:
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
         if self._f.closed or not self._pending:
             return
         data = "".join(self._pending).encode("ascii")  # one byte per character: item k ends at cum[k]
@@ -149,12 +160,13 @@ class Journal:
         del self._pending[:items]
 
     def close(self) -> None:
-        if not self._f.closed:
-            self.flush()
-            try:
-                self._f.close()
-            except OSError:
-                pass
+        with self._lock:
+            if not self._f.closed:
+                self._flush()
+                try:
+                    self._f.close()
+                except OSError:
+                    pass
 
 
 class Recorder:

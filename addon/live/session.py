@@ -350,9 +350,10 @@ class LiveSession:
                 for f in frames:
                     self._frame(f)
                 self._tick_rates()
-                rec = self._recorder
-                if rec is not None:
-                    rec.tick()
+                with self._lock:  # not while stop_recording takes it away to close it
+                    rec = self._recorder
+                    if rec is not None:
+                        rec.tick()
             except Exception as exc:  # noqa: BLE001 - never let the thread die silently
                 self.error = f"pipeline error: {type(exc).__name__}: {exc}"
             if stopping:

@@ -299,3 +299,35 @@ def test_live_walk_travels_with_contacts(tmp_path):
     with pytest.raises(ValueError, match="reference"):
         LiveSession([PortConfig("/dev/null", None, "line")], estimator=SensorOnlyEstimator(), root="reference")
     assert grounding.ROOT_MODES  # the live modes are a subset of the table
+
+
+def test_journal_flushed_from_two_threads_writes_each_row_once(tmp_path):
+    """The pipeline thread flushes the journal while another thread stops the recording and closes it (a 1 s
+    recording through the simulator once came back with every row twice): no row is written twice."""
+    import threading
+
+    from addon.live.recording import Journal
+
+    q = rot.identity((len(body.SENSORS),))
+    ok = np.ones(len(body.SENSORS), bool)
+    for trial in range(20):
+        j = Journal(tmp_path / f"take{trial}.csv", flush_s=1e9, fsync=False)
+        for k in range(200):
+            j.write(k / 100.0, q, ok)  # all pending
+        j.flush_s = 0.0  # now every maybe_flush is due
+        go = threading.Barrier(3)
+
+        def flush_many(j=j, go=go):
+            go.wait()
+            for _ in range(50):
+                j.maybe_flush()
+
+        threads = [threading.Thread(target=flush_many) for _ in range(2)]
+        for t in threads:
+            t.start()
+        go.wait()
+        j.close()
+        for t in threads:
+            t.join()
+        take = read_journal(j.path)
+        assert take.n_frames == 200 and np.all(np.diff(take.time_s) > 0), trial
