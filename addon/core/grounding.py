@@ -355,27 +355,18 @@ def two_bone(q_upper: np.ndarray, q_lower: np.ndarray, hip: np.ndarray, knee: np
     axis /= np.maximum(norm, 1e-12)[:, None]
     if straight.any():  # a straight leg bends about the thigh's own left axis
         axis[straight] = rot.rotate(q_upper[straight], np.array([1.0, 0.0, 0.0]))
-    bend = _turn(axis, flexion(_norm(target - hip)) - flexion(_norm(ankle - hip)))
+    bend = rot.from_unit_axis_angle(axis, flexion(_norm(target - hip)) - flexion(_norm(ankle - hip)))
     reached = knee + rot.rotate(bend, shin) - hip
     want = target - hip
     cross = np.cross(reached, want)
     sin = _norm(cross)
     cross /= np.maximum(sin, 1e-12)[:, None]  # no turn where the two agree (the axis is then unused)
-    swing = _turn(cross, np.arctan2(sin, np.einsum("fi,fi->f", reached, want)))
+    swing = rot.from_unit_axis_angle(cross, np.arctan2(sin, np.einsum("fi,fi->f", reached, want)))
     return rot.multiply(swing, q_upper), rot.multiply(swing, rot.multiply(bend, q_lower))
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("fi,fi->f", v, v))
-
-
-def _turn(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Quaternions ``[F, 4]`` of ``angle`` about unit ``axis [F, 3]`` (0 about a zero axis: the identity)."""
-    half = 0.5 * angle
-    out = np.empty((len(angle), 4))
-    out[:, 0] = np.cos(half)
-    out[:, 1:] = axis * np.sin(half)[:, None]
-    return out
 
 
 def lock_steps(points: np.ndarray, root_step: np.ndarray, fps: float, leg_m: float) -> Grounding:

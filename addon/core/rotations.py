@@ -325,6 +325,16 @@ def from_axis_angle(axis: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarr
     return exp(axis * np.asarray(angle_rad, dtype=float)[..., None])
 
 
+def from_unit_axis_angle(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
+    """:func:`from_axis_angle` for axes ``[F, 3]`` already of unit length (or zero, with a zero angle: the
+    identity), without its normalisation and exponential map: cos and sin of the half angles only."""
+    half = 0.5 * np.asarray(angle_rad, dtype=float)
+    out = np.empty(half.shape + (4,))
+    out[..., 0] = np.cos(half)
+    out[..., 1:] = axis * np.sin(half)[..., None]
+    return out
+
+
 def from_euler(angles_rad: np.ndarray, order: str) -> np.ndarray:
     """Intrinsic Euler angles ``[..., len(order)]`` applied left to right, e.g. ``order='ZYX'``.
 

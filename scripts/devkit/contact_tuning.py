@@ -25,10 +25,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from addon.core import body, grounding, metrics, pipeline, sensors  # noqa: E402
-from addon.core.network import Model  # noqa: E402
-from scripts.devkit.evaluation import with_sensors  # noqa: E402
-from scripts.training import cv, dataset  # noqa: E402
+from addon.core import body, grounding, metrics  # noqa: E402
+from scripts.devkit.evaluation import held_out_estimates  # noqa: E402
 
 #: One constant at a time, around the shipped value.
 SWEEP = {
@@ -43,26 +41,18 @@ SWEEP = {
 
 
 def estimates(folds: Path, seed: int = 0, log=print) -> list[dict]:
-    """Per held-out take and sensor set: the smoothed pose and what scoring needs."""
+    """Per held-out take and sensor set: the smoothed pose (not pinned) and what scoring needs."""
     out = []
-    for g in cv.GROUPS:
-        model = Model.load(folds / f"fold_{g}.onnx")
-        takes = dataset.load_takes(dataset.split_files("validation", None, cv.fold_split(g)), log=lambda *a: None)
-        for k, noise in enumerate((None, sensors.NoiseModel())):
-            for i, t in enumerate(takes):
-                if t.root_pos_m is None:
-                    continue
-                e = pipeline.estimate(with_sensors(t, noise, seed + 17 * i + k), model, "rts", root="in_place")  # not pinned
-                ref_root = e.source_root_m
-                planted = metrics.planted_frames(e.reference_quats, e.reference_offsets_m, ref_root, e.fps,
-                                                 e.reference_positions_m)
-                out.append({"group": g, "take": t.name, "noisy": bool(k), "quats": e.quats, "offsets": e.offsets_m,
-                            "fps": e.fps, "valid": e.network.valid, "ref": e.reference_quats,
-                            "ref_off": e.reference_offsets_m, "ref_root": ref_root, "ref_pos": e.reference_positions_m,
-                            "planted": planted,
-                            "ref_skate": metrics.foot_skate(e.reference_quats, e.reference_offsets_m, ref_root,
-                                                            planted, e.fps)})
-        log(f"[{g}] {sum(r['group'] == g for r in out)} estimates")
+    for g, t, noisy, e in held_out_estimates(folds, "rts", "in_place", seed, keep=lambda t: t.root_pos_m is not None):
+        ref_root = e.source_root_m
+        planted = metrics.planted_frames(e.reference_quats, e.reference_offsets_m, ref_root, e.fps,
+                                         e.reference_positions_m)
+        out.append({"group": g, "take": t.name, "noisy": noisy, "quats": e.quats, "offsets": e.offsets_m,
+                    "fps": e.fps, "valid": e.network.valid, "ref": e.reference_quats,
+                    "ref_off": e.reference_offsets_m, "ref_root": ref_root, "ref_pos": e.reference_positions_m,
+                    "planted": planted,
+                    "ref_skate": metrics.foot_skate(e.reference_quats, e.reference_offsets_m, ref_root, planted, e.fps)})
+    log(f"{len(out)} estimates")
     return out
 
 

@@ -20,10 +20,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from addon.core import metrics, pipeline, sensors  # noqa: E402
-from addon.core.network import Model  # noqa: E402
-from scripts.devkit.evaluation import with_sensors  # noqa: E402
-from scripts.training import cv, dataset  # noqa: E402
+from addon.core import metrics  # noqa: E402
+from scripts.devkit.evaluation import held_out_estimates  # noqa: E402
 
 
 def path_length(root: np.ndarray) -> float:
@@ -32,23 +30,18 @@ def path_length(root: np.ndarray) -> float:
 
 def collect(folds: Path, seed: int = 0, log=print) -> list[dict]:
     rows = []
-    for g in cv.GROUPS:
-        model = Model.load(folds / f"fold_{g}.onnx")
-        takes = dataset.load_takes(dataset.split_files("validation", None, cv.fold_split(g)), log=lambda *a: None)
-        for k, noise in enumerate((None, sensors.NoiseModel())):
-            for i, t in enumerate(takes):
-                if t.root_pos_m is None or path_length(t.root_pos_m) < metrics.MIN_PATH_M:
-                    continue
-                e = pipeline.estimate(with_sensors(t, noise, seed + 17 * i + k), model, "rts", root="contacts")
-                ref, est = e.source_root_m, e.root_pos_m
-                end, mean = metrics.root_drift(est, ref, e.quats[:, 0], e.reference_quats[:, 0])
-                rows.append({"group": g, "take": t.name, "noisy": bool(k), "frames": int(e.n_frames),
-                             "ref_path_m": path_length(ref), "est_path_m": path_length(est),
-                             "ratio": path_length(est) / path_length(ref), "drift_end": end, "drift_mean": mean})
+    walks = held_out_estimates(folds, "rts", "contacts", seed,
+                               keep=lambda t: t.root_pos_m is not None and path_length(t.root_pos_m) >= metrics.MIN_PATH_M)
+    for g, t, noisy, e in walks:
+        ref, est = e.source_root_m, e.root_pos_m
+        end, mean = metrics.root_drift(est, ref, e.quats[:, 0], e.reference_quats[:, 0])
+        rows.append({"group": g, "take": t.name, "noisy": noisy, "frames": int(e.n_frames),
+                     "ref_path_m": path_length(ref), "est_path_m": path_length(est),
+                     "ratio": path_length(est) / path_length(ref), "drift_end": end, "drift_mean": mean})
+    for g in dict.fromkeys(r["group"] for r in rows):
         sub = [r for r in rows if r["group"] == g]
-        if sub:
-            log(f"[{g}] {len(sub)} rows: median path ratio {np.median([r['ratio'] for r in sub]):.3f}, "
-                f"median drift {np.median([r['drift_end'] for r in sub]):.3f} m/m")
+        log(f"[{g}] {len(sub)} rows: median path ratio {np.median([r['ratio'] for r in sub]):.3f}, "
+            f"median drift {np.median([r['drift_end'] for r in sub]):.3f} m/m")
     return rows
 
 
