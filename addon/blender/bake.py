@@ -175,6 +175,8 @@ def _write_samples(fc, co: np.ndarray) -> None:
     ends = co[[0, -1]] if n > 1 else co[:1]
     kp.add(len(ends))
     kp.foreach_set("co", ends.ravel())
+    # what the ends interpolate is overwritten below; constant keys sample ~4× faster than Bézier ones
+    kp.foreach_set("interpolation", np.full(len(ends), compat.INTERPOLATION_CONSTANT, dtype=np.int32))
     fc.convert_to_samples(int(co[0, 0]), int(co[-1, 0]) + 1)  # the end frame is excluded
     fc.sampled_points.foreach_set("co", co.ravel())
 

@@ -22,6 +22,7 @@ HAS_GROUP_NAME: bool = bool(
 )
 #: Value of ``Keyframe.interpolation`` = 'LINEAR' for ``foreach_set``.
 INTERPOLATION_LINEAR: int = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+INTERPOLATION_CONSTANT: int = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["CONSTANT"].value
 
 
 class Channels:
