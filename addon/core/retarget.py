@@ -125,9 +125,11 @@ def _leaf_tip(motion: SourceMotion, j: int) -> np.ndarray | None:
 
 def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Quaternions ``[..., 4]`` of the smallest rotation taking directions ``a`` onto ``b`` (``[..., 3]``)."""
-    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
-    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
-    return rot.normalize(np.concatenate((1.0 + np.sum(a * b, -1, keepdims=True), np.cross(a, b)), axis=-1))
+    dot = lambda u, v: np.einsum("...i,...i->...", u, v)  # noqa: E731
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape)[:-1] + (4,))
+    out[..., 0] = np.sqrt(dot(a, a) * dot(b, b)) + dot(a, b)  # (|a||b| + a·b, a × b): unnormalised, same arc
+    out[..., 1:] = rot.cross(a, b)
+    return rot.normalize(out)
 
 
 def resolve(mapping: Mapping, motion: SourceMotion) -> tuple[dict[int, int], dict[int, int]]:

@@ -199,15 +199,17 @@ def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
     """Flip signs along ``axis`` (time) so consecutive quaternions have ``⟨q_t, q_t-1⟩ ≥ 0``.
 
     Needed before baking F-curves: ``q`` and ``-q`` are the same rotation but
-    interpolate through very different paths.
+    interpolate through very different paths. Returns a new array (negated in place where the
+    parity of the sign changes so far is odd).
     """
-    q = np.moveaxis(np.asarray(q, dtype=float), axis, 0).copy()
+    q = np.moveaxis(np.array(q, dtype=float), axis, 0)
     if q.shape[0] < 2:
         return np.moveaxis(q, 0, axis)
-    d = np.sum(q[1:] * q[:-1], axis=-1)
-    flips = np.cumsum(d < 0.0, axis=0) % 2
-    sign = np.concatenate((np.ones((1,) + flips.shape[1:]), 1.0 - 2.0 * flips), axis=0)
-    return np.moveaxis(q * sign[..., None], 0, axis)
+    neg = np.einsum("...i,...i->...", q[1:], q[:-1]) < 0.0
+    if neg.any():
+        odd = np.logical_xor.accumulate(neg, axis=0)
+        np.negative(q[1:], out=q[1:], where=odd[..., None])
+    return np.moveaxis(q, 0, axis)
 
 
 def canonical(q: np.ndarray) -> np.ndarray:
@@ -335,20 +337,35 @@ def from_unit_axis_angle(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
     return out
 
 
+_AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
+
+
 def from_euler(angles_rad: np.ndarray, order: str) -> np.ndarray:
     """Intrinsic Euler angles ``[..., len(order)]`` applied left to right, e.g. ``order='ZYX'``.
 
-    This is the BVH/ASF convention: ``R = R_order[0] · R_order[1] · R_order[2]``.
+    This is the BVH/ASF convention: ``R = R_order[0] · R_order[1] · R_order[2]``. Each elementary
+    rotation ``(cos h, sin h · e_axis)`` is multiplied in by its two-term product (a reader's whole take
+    of a joint in a few array operations).
     """
-    angles_rad = np.asarray(angles_rad, dtype=float)
-    basis = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
-    q = identity(angles_rad.shape[:-1])
-    for i, ax in enumerate(order.upper()):
-        q = multiply(q, from_axis_angle(np.array(basis[ax]), angles_rad[..., i]))
+    a = np.asarray(angles_rad, dtype=float)
+    order = order.upper()
+    q = identity(a.shape[:-1])
+    if not order:
+        return q
+    half = 0.5 * a
+    c, s = np.cos(half), np.sin(half)
+    q[..., 0] = c[..., 0]
+    q[..., _AXIS_INDEX[order[0]] + 1] = s[..., 0]
+    for k in range(1, len(order)):
+        ax = _AXIS_INDEX[order[k]]
+        i, j, m = ax + 1, (ax + 1) % 3 + 1, (ax + 2) % 3 + 1  # the axis and the two after it, cyclically
+        ck, sk = c[..., k], s[..., k]
+        w, qi, qj, qm = q[..., 0].copy(), q[..., i].copy(), q[..., j].copy(), q[..., m].copy()
+        q[..., 0] = w * ck - qi * sk
+        q[..., i] = qi * ck + w * sk
+        q[..., j] = qj * ck + qm * sk
+        q[..., m] = qm * ck - qj * sk
     return q
-
-
-_AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
 
 
 def to_euler(q: np.ndarray, order: str) -> np.ndarray:

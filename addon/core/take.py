@@ -202,6 +202,21 @@ def check_frame_time(dt: float, path: str | Path | None = None, *, line: int | N
     return float(dt)
 
 
+#: A frame time within this relative distance of ``1/N`` s (N whole) is that rate rounded by the exporter:
+#: files write 0.016667 for 60 Hz (20 ppm off), .0083333 for 120 Hz, 0.041667 for 24 Hz. A real clock
+#: off by more (59.94 Hz NTSC video: 1,000 ppm) keeps its own rate.
+NOMINAL_RATE_PPM = 50.0
+
+
+def nominal_fps(frame_time_s: float) -> float:
+    """The take's rate for a written frame time: the whole rate it rounds (:data:`NOMINAL_RATE_PPM`), else
+    ``1 / frame_time_s``. Without this, 0.016667 s would be resampled from 59.9988 to 60 Hz: every frame
+    of the take interpolated between two source frames (a slight low-pass), 3 frames added per hour."""
+    fps = 1.0 / float(frame_time_s)
+    whole = round(fps)
+    return float(whole) if whole >= 1 and abs(whole * frame_time_s - 1.0) <= NOMINAL_RATE_PPM * 1e-6 else fps
+
+
 def check_quats(q: np.ndarray, source: str, what: str, tolerance: float = 0.05) -> np.ndarray:
     """Normalise quaternions ``[F, ..., 4]`` whose norm is within ``tolerance`` of 1; raise otherwise."""
     q = np.asarray(q, dtype=float)

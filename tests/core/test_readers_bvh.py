@@ -265,3 +265,23 @@ def test_huge_values_are_rejected_with_the_line(tmp_path, value):
     with pytest.raises(TakeError) as e:
         read_take(bad)
     assert e.value.line == len(lines) - 1 and "implausible" in str(e.value) and "frame 1" in str(e.value)
+
+
+def test_windows_line_ends_a_rounded_frame_time_and_trailing_blank_lines(tmp_path):
+    J = skeleton("mb")
+    rng = np.random.default_rng(5)
+    data = rng.uniform(-40, 40, size=(30, n_channels(J)))
+    data[:, 1] = 17.0
+    unix = write(tmp_path, "unix.bvh", J, data, ft=1 / 60)
+    text = unix.read_text()
+    lines = text.splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("Frame Time"))
+    lines[k] = "Frame Time: 0.016667"  # 1/60 s as exporters round it
+    dos = tmp_path / "dos.bvh"
+    dos.write_bytes(("\r\n".join(lines) + "\r\n\r\n  \r\n").encode())
+    a, b = B.parse_bvh(unix), B.parse_bvh(dos)
+    np.testing.assert_array_equal(a.data, b.data)
+    assert b.frame_time == 0.016667 and read_take(dos).fps == 60.0  # the whole rate, not 59.9988 Hz
+    blank = tmp_path / "blank.bvh"  # a blank line between rows: the rows' path reads it as before
+    blank.write_text("\n".join(lines[:k + 5] + [""] + lines[k + 5:]) + "\n")
+    np.testing.assert_array_equal(B.parse_bvh(blank).data, a.data)

@@ -105,3 +105,15 @@ def test_from_matrix_near_and_at_half_turns():
         q = rot.from_axis_angle(axes, np.full(50, angle))
         back = rot.from_matrix(rot.to_matrix(q))
         np.testing.assert_allclose(rot.angle_between(back, q), 0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "ZXZ", "YX", "Z", "zyx"])
+def test_from_euler_is_the_product_of_its_elementary_rotations(order):
+    rng = np.random.default_rng(len(order) + ord(order[0]))
+    ang = rng.uniform(-7.0, 7.0, size=(50, len(order)))
+    axes = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
+    expected = rot.identity((50,))
+    for i, a in enumerate(order.upper()):
+        expected = rot.multiply(expected, rot.from_axis_angle(axes[a], ang[:, i]))
+    np.testing.assert_allclose(rot.from_euler(ang, order), expected, atol=1e-14)
+    np.testing.assert_array_equal(rot.from_euler(np.zeros((3, 0)), ""), rot.identity((3,)))

@@ -91,3 +91,12 @@ def test_validate_rejects_implausible_frame_rates(fps):
     take = Take("t", fps, sensor_quats=rot.identity((3, 5)))
     with pytest.raises(TakeError, match="frame"):
         take.validate()
+
+
+def test_a_rounded_frame_time_gives_its_whole_rate_and_a_real_clock_keeps_its_own():
+    from addon.core.take import nominal_fps
+
+    assert nominal_fps(0.016667) == 60.0 and nominal_fps(0.0166670) == 60.0
+    assert nominal_fps(0.0083333) == 120.0 and nominal_fps(0.041667) == 24.0 and nominal_fps(0.01) == 100.0
+    assert nominal_fps(1 / 59.94) == pytest.approx(59.94)  # NTSC video: 1,000 ppm from 60
+    assert nominal_fps(0.0167) == pytest.approx(1 / 0.0167)  # 0.2 % off: not a rounding

@@ -91,3 +91,31 @@ def test_the_hour_file_generator_writes_rows_the_fast_path_reads(tmp_path):
     n_one = 3600  # the synthetic walk: 60 s at 60 fps, written once and repeated
     assert rows[n_one:] == rows[:7001 - n_one]
     np.testing.assert_array_equal(data[n_one:], data[:7001 - n_one])
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n"])
+def test_the_byte_path_reads_what_the_rows_path_reads_across_chunks(monkeypatch, newline):
+    monkeypatch.setattr(text, "CHUNK_BYTES", 1000)  # many blocks, each ending at a newline
+    rng = np.random.default_rng(3)
+    rows = _rows(rng.normal(size=(400, 7)) * 100.0, ".6f")
+    raw = ("HEAD\n" + newline.join(rows) + newline + "  \n").encode()
+    start, stop = 5, len(raw.rstrip())
+    got = text.parse_row_bytes(raw, len(rows), 7, start=start, stop=stop)
+    assert got is not None
+    np.testing.assert_array_equal(_bits(got), _bits(text.parse_rows(rows, 7)))
+
+
+def test_the_byte_path_refuses_what_it_cannot_read_so_the_reader_names_the_line():
+    rows = _rows(np.ones((50, 3)), ".6f")
+    ok = ("\n".join(rows)).encode()
+    assert text.parse_row_bytes(ok, 50, 3) is not None  # the last row without its newline
+    assert text.parse_row_bytes(ok, 51, 3) is None  # a row fewer than the header says
+    assert text.parse_row_bytes(ok, 49, 3) is None  # a row more
+    for bad in ("1.000000 1.000000", "1.000000 1.000000 1.000000 1.000000", "1.000000 nan 1.000000",
+                "1.0 1.000000 1.000000", "1.000000 1e8.000000 1.000000"):
+        broken = rows[:]
+        broken[20] = bad
+        assert text.parse_row_bytes("\n".join(broken).encode(), 50, 3) is None, bad
+    big = rows[:]
+    big[3] = "1.000000 99999999.000000 1.000000"  # beyond MAX_ABS
+    assert text.parse_row_bytes("\n".join(big).encode(), 50, 3) is None

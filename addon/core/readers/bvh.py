@@ -27,6 +27,7 @@ the MVN T-pose and for user mappings unless they ask (:mod:`.skeleton_maps`).
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,11 +35,11 @@ import numpy as np
 
 from .. import rotations as rot
 from ..retarget import SourceMotion, retarget
-from ..take import Take, TakeError, check_frame_time
+from ..take import Take, TakeError, check_frame_time, nominal_fps
 from . import auto_map
 from . import rest as rest_rules
 from . import skeleton_maps as maps
-from .text import bad_token, describe, implausible, parse_rows
+from .text import bad_token, describe, implausible, parse_row_bytes, parse_rows
 from .units import resolve_units
 
 
@@ -74,10 +75,11 @@ def parse_bvh(path: str | Path) -> BvhFile:
     """Parse a BVH file (hierarchy + motion) into a :class:`BvhFile`; bad input → :class:`TakeError`."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        blob = path.read_bytes()
     except OSError as exc:
         raise TakeError(f"cannot read the file ({exc})", path) from None
-    lines = text.splitlines()
+    body = _motion_body(blob)  # the hierarchy is decoded and split into lines, the motion only when it must be
+    lines = (blob[:body] if body else blob).decode("utf-8", errors="replace").splitlines()
     joints: list[BvhJoint] = []
     stack: list[int] = []  # open joints (−1 marks an End Site block)
     pending: tuple[str, int] | None = None  # (kind, line) of a ROOT/JOINT/End Site awaiting '{'
@@ -177,11 +179,36 @@ def parse_bvh(path: str | Path) -> BvhFile:
         raise TakeError(f"the take has no frames ('Frames: {n_frames}', expected at least one)", path, line=i + 1)
     first = i + 2
     n_ch = sum(len(j.channels) for j in joints)
-    body_lines = [ln for ln in lines[first:] if ln.strip()]
-    data = parse_rows(body_lines, n_ch) if len(body_lines) == n_frames else None
+    data = None
+    if body and first == len(lines):  # the header ended where _motion_body found it
+        data = parse_row_bytes(blob, n_frames, n_ch, start=body, stop=_rows_end(blob, body))
+        if data is None:
+            lines += blob[body:].decode("utf-8", errors="replace").splitlines()
+    elif body:
+        lines = blob.decode("utf-8", errors="replace").splitlines()
+    if data is None:
+        body_lines = [ln for ln in lines[first:] if ln.strip()]
+        data = parse_rows(body_lines, n_ch) if len(body_lines) == n_frames else None
     if data is None:
         _locate_bad_row(lines, first, n_frames, joints, path)
     return BvhFile(joints, frame_time, data, str(path))
+
+
+_MOTION = re.compile(rb"^[ \t]*MOTION[ \t]*\r?\n[^\n]*\n[^\n]*\n", re.MULTILINE)
+
+
+def _motion_body(raw: bytes) -> int | None:
+    """Byte offset of the first motion row (after ``MOTION``, ``Frames:`` and ``Frame Time:``), or None."""
+    m = _MOTION.search(raw)
+    return m.end() if m else None
+
+
+def _rows_end(raw: bytes, start: int) -> int:
+    """Where the motion rows from ``start`` end: blank space after the last row is not a row."""
+    end = len(raw)
+    while end > start and raw[end - 1] in b" \t\r\n":
+        end -= 1
+    return end
 
 
 def _locate_bad_row(lines: list[str], first: int, n_frames: int, joints: list[BvhJoint], path) -> None:
@@ -213,16 +240,17 @@ def _locate_bad_row(lines: list[str], first: int, n_frames: int, joints: list[Bv
 def bvh_motion(bvh: BvhFile, needed: set[str] | None = None) -> SourceMotion:
     """Global joint rotations and positions of every frame (vectorised over frames, a loop over joints).
 
-    ``needed``: joint names whose motion is wanted (their ancestors are added); the others keep
-    their zero pose (identity, rest position) to save time on big rigs (CC_Base: 99 joints).
+    ``needed``: joint names whose motion is wanted (their ancestors are added); the others' rows are
+    zeros, never computed nor touched (no memory is faulted in for them: on a one-hour CC_Base take,
+    99 joints of which ~24 are mapped, that is ~0.9 GB and ~1.2 s), so only the needed joints may be read.
     """
     joints = bvh.joints
     n_frames = bvh.data.shape[0]
     n = len(joints)
     # [F, J, ·] views of joint-major memory: each joint's frames are contiguous, so the per-joint writes
     # below stream instead of striding across every joint of the rig (CC_Base: 99)
-    g_rot = np.empty((n, n_frames, 4)).transpose(1, 0, 2)
-    g_pos = np.empty((n, n_frames, 3)).transpose(1, 0, 2)
+    g_rot = np.zeros((n, n_frames, 4)).transpose(1, 0, 2)
+    g_pos = np.zeros((n, n_frames, 3)).transpose(1, 0, 2)
     rest = np.zeros((n, 3))
     active = np.ones(n, bool)
     if needed is not None:
@@ -239,8 +267,6 @@ def bvh_motion(bvh: BvhFile, needed: set[str] | None = None) -> SourceMotion:
         col += len(jt.channels)
         if not active[j]:
             rest[j] = (rest[jt.parent] if jt.parent >= 0 else 0.0) + jt.offset
-            g_rot[:, j] = rot.identity()
-            g_pos[:, j] = rest[j]
             continue
         rot_idx = [k for k, c in enumerate(jt.channels) if c.endswith("rotation")]
         pos_idx = {c[0]: k for k, c in enumerate(jt.channels) if c.endswith("position")}
@@ -337,7 +363,7 @@ def read_bvh(path: str | Path, *, mapping=None, units=None, rest: str = "auto") 
         if mirrored:
             meta["auto_mapping_note"] = ("left/right swapped: the joint names' sides put the feet pointing "
                                          "backwards (named from the viewer's side, or a mirrored recording)")
-    take = retarget(motion, table, units_m=units_m, fps=1.0 / bvh.frame_time, name=path.stem, source=str(path),
+    take = retarget(motion, table, units_m=units_m, fps=nominal_fps(bvh.frame_time), name=path.stem, source=str(path),
                     meta=meta)
     roll = table.get("__limb_roll__", "zero pose" if conv_key == "user" else conv.get("limb_roll", "hinges"))
     if roll != "zero pose" or rule == "from motion":

@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import rotations as rot
 from ..retarget import SourceMotion, retarget
-from ..take import Take, TakeError, check_frame_time
+from ..take import Take, TakeError, check_frame_time, nominal_fps
 from . import skeleton_maps as maps
 from .text import MAX_ABS, describe, implausible, read_utf8
 
@@ -89,7 +89,8 @@ def _load_frames(path: Path) -> np.ndarray:
 def read_deepmimic(path: str | Path) -> Take:
     """Read a DeepMimic humanoid3d motion → :class:`Take` (``segment_quats [F, 23, 4]``, metres).
 
-    fps = 1 / the first frame's duration. Quaternions are normalised (within 5 %; else an error).
+    fps = 1 / the first frame's duration (the whole rate it rounds: :func:`..take.nominal_fps`).
+    Quaternions are normalised (within 5 %; else an error).
     """
     path = Path(path)
     arr = _load_frames(path)
@@ -134,7 +135,7 @@ def read_deepmimic(path: str | Path) -> Take:
     )
     meta = {"format": "deepmimic", "convention": "deepmimic", "convention_label": "DeepMimic humanoid3d",
             "units": "m", "frame_duration_s": dt}
-    take = retarget(motion, maps.CONVENTIONS["deepmimic"]["map"], units_m=1.0, fps=1.0 / dt, name=path.stem,
+    take = retarget(motion, maps.CONVENTIONS["deepmimic"]["map"], units_m=1.0, fps=nominal_fps(dt), name=path.stem,
                     source=str(path), meta=meta, up_axis=np.array([0.0, 1.0, 0.0]))
     from .rest import align_limb_twist  # the limbs' roll from the hinges, as the other skeleton readers
 

@@ -39,9 +39,11 @@ _END = " inf "
 #: Rows parsed per step: a few MB of text at a time, so no copy of the whole text (an hour of motion is
 #: 642 MB) and no second full-size array is ever made.
 CHUNK_ROWS = 2048
+#: The same for :func:`parse_row_bytes`: bytes of text per step.
+CHUNK_BYTES = 1 << 22
 #: Bytes a row of plain decimals may hold besides digits (sign, point, blanks): anything else (an exponent,
 #: ``nan``, a letter) takes the general parse.
-_PLAIN = b"0123456789.-+ \t\n"
+_PLAIN = b"0123456789.-+ \t\r\n"
 #: Decimal mantissas below this are exact doubles, so ``mantissa / 10**k`` is the correctly rounded value
 #: ``strtod`` gives for the text.
 _EXACT = 2.0**53
@@ -83,27 +85,63 @@ def _parse_general(rows: Sequence[str], per_row: int) -> np.ndarray | None:
     return arr[:, :per_row]
 
 
-def _parse_decimals(rows: Sequence[str], per_row: int) -> np.ndarray | None:
-    """The fast path, or None to take :func:`_parse_general`: rows whose every value is a plain decimal with
-    the same number ``k ≥ 1`` of digits after the point (what exporters write, ``%.6f``).
+def parse_row_bytes(raw: bytes, n_rows: int, per_row: int, start: int = 0, stop: int | None = None
+                    ) -> np.ndarray | None:
+    """``[n_rows, per_row]`` float64 from the rows of ``raw[start:stop]`` (newline-separated, ``\\r\\n`` too;
+    the last one may have no newline) when every one is plain decimals (the fast path's syntax) within
+    ±:data:`MAX_ABS`, else None (the reader then takes its rows' path, which names a bad line).
 
-    Read as integers with the points removed (numpy's integer parse is ~6× its float parse) and divided
-    by ``10**k``: with mantissas below 2⁵³ that is the correctly rounded value, the float parse's exact
-    bits (``-0.0`` included). Every row's count is checked from the positions of the values' ends.
+    The text is never decoded or split into lines: blocks of about :data:`CHUNK_BYTES` that end at a
+    newline go to the fast path one at a time (a one-hour BVH: ~3 s less than the rows' path, and no
+    second copy of the text).
     """
-    if not rows or per_row < 1:
-        return None
-    first = rows[0].split(None, 1)
-    k = len(first[0]) - first[0].find(".") - 1 if first and "." in first[0] else 0
-    if k < 1:
+    stop = len(raw) if stop is None else stop
+    out = np.empty((n_rows, per_row))
+    row = 0
+    while start < stop:
+        end = raw.find(b"\n", min(start + CHUNK_BYTES, stop - 1), stop) + 1 or stop
+        part = raw[start:end]
+        if not part.endswith(b"\n"):
+            part += b"\n"
+        n = part.count(b"\n")
+        if row + n > n_rows:
+            return None
+        block = _decimals(part, n, per_row)
+        if block is None or not in_range(block):
+            return None
+        out[row:row + n] = block
+        row, start = row + n, end
+    return out if row == n_rows else None
+
+
+def _parse_decimals(rows: Sequence[str], per_row: int) -> np.ndarray | None:
+    """The fast path for rows (:func:`_decimals`), or None to take :func:`_parse_general`."""
+    if not rows:
         return None
     try:
         raw = ("\n".join(rows) + "\n").encode("ascii")
     except UnicodeEncodeError:
         return None
+    return _decimals(raw, len(rows), per_row)
+
+
+def _decimals(raw: bytes, n: int, per_row: int) -> np.ndarray | None:
+    """``n`` rows of ``raw`` (each ending in a newline), or None: every value a plain decimal with the
+    same number ``k ≥ 1`` of digits after the point (what exporters write, ``%.6f``).
+
+    Read as integers with the points removed (numpy's integer parse is ~6× its float parse) and divided
+    by ``10**k``: with mantissas below 2⁵³ that is the correctly rounded value, the float parse's exact
+    bits (``-0.0`` included). Every row's count is checked from the positions of the values' ends.
+    """
+    if n < 1 or per_row < 1:
+        return None
+    first = raw.split(None, 1)
+    k = len(first[0]) - first[0].find(b".") - 1 if first and b"." in first[0] else 0
+    if k < 1:
+        return None
     if raw.translate(None, _PLAIN):  # a byte that is not part of a plain decimal
         return None
-    n, n_tok = len(rows), len(rows) * per_row
+    n_tok = n * per_row
     if raw.count(b".") != n_tok:
         return None
     c = np.frombuffer(raw, np.uint8)
