@@ -8,7 +8,9 @@ path to name the line or frame (:func:`bad_token`, :func:`implausible`).
 """
 from __future__ import annotations
 
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
@@ -41,6 +43,8 @@ _END = " inf "
 CHUNK_ROWS = 2048
 #: The same for :func:`parse_row_bytes`: bytes of text per step.
 CHUNK_BYTES = 1 << 22
+#: Threads :func:`parse_row_bytes` uses at most (fewer on fewer cores): part of each step holds the GIL.
+PARSE_THREADS = 4
 #: Bytes a row of plain decimals may hold besides digits (sign, point, blanks): anything else (an exponent,
 #: ``nan``, a letter) takes the general parse.
 _PLAIN = b"0123456789.-+ \t\r\n"
@@ -92,26 +96,32 @@ def parse_row_bytes(raw: bytes, n_rows: int, per_row: int, start: int = 0, stop:
     ±:data:`MAX_ABS`, else None (the reader then takes its rows' path, which names a bad line).
 
     The text is never decoded or split into lines: blocks of about :data:`CHUNK_BYTES` that end at a
-    newline go to the fast path one at a time (a one-hour BVH: ~3 s less than the rows' path, and no
-    second copy of the text).
+    newline go to the fast path, on up to :data:`PARSE_THREADS` threads (numpy's comparisons and
+    divisions run outside the GIL; a one-hour BVH on 2 cores: 6.0 → 3.4 s), each into its own rows.
     """
     stop = len(raw) if stop is None else stop
-    out = np.empty((n_rows, per_row))
-    row = 0
+    bounds = []
     while start < stop:
         end = raw.find(b"\n", min(start + CHUNK_BYTES, stop - 1), stop) + 1 or stop
-        part = raw[start:end]
-        if not part.endswith(b"\n"):
-            part += b"\n"
-        n = part.count(b"\n")
-        if row + n > n_rows:
-            return None
-        block = _decimals(part, n, per_row)
-        if block is None or not in_range(block):
-            return None
-        out[row:row + n] = block
-        row, start = row + n, end
-    return out if row == n_rows else None
+        bounds.append((start, end))
+        start = end
+    counts = [raw.count(b"\n", s, e) + (raw[e - 1] != 10) for s, e in bounds]
+    first = np.concatenate(([0], np.cumsum(counts, dtype=np.int64)))
+    if first[-1] != n_rows:
+        return None
+    out = np.empty((n_rows, per_row))
+
+    def block(i: int) -> bool:
+        s, e = bounds[i]
+        part = raw[s:e] if raw[e - 1] == 10 else raw[s:e] + b"\n"
+        got = _decimals(part, counts[i], per_row, out=out[first[i]:])
+        return got is not None and in_range(got)
+
+    threads = min(PARSE_THREADS, os.cpu_count() or 1, len(bounds))
+    if threads <= 1:
+        return out if all(map(block, range(len(bounds)))) else None
+    with ThreadPoolExecutor(threads, thread_name_prefix="sparsepose-parse") as pool:
+        return out if all(pool.map(block, range(len(bounds)))) else None
 
 
 def _parse_decimals(rows: Sequence[str], per_row: int) -> np.ndarray | None:
@@ -125,17 +135,19 @@ def _parse_decimals(rows: Sequence[str], per_row: int) -> np.ndarray | None:
     return _decimals(raw, len(rows), per_row)
 
 
-def _decimals(raw: bytes, n: int, per_row: int) -> np.ndarray | None:
-    """``n`` rows of ``raw`` (each ending in a newline), or None: every value a plain decimal with the
-    same number ``k ≥ 1`` of digits after the point (what exporters write, ``%.6f``).
+def _decimals(raw: bytes, n: int | None, per_row: int, out: np.ndarray | None = None) -> np.ndarray | None:
+    """The ``n`` rows of ``raw`` (each ending in a newline; None: as many as it holds), or None: every value
+    a plain decimal with the same number ``k ≥ 1`` of digits after the point (what exporters write, ``%.6f``).
+    ``out``: an array of ``per_row`` columns whose first rows receive the values (returned as a view of it).
 
     Read as integers with the points removed (numpy's integer parse is ~6× its float parse) and divided
     by ``10**k``: with mantissas below 2⁵³ that is the correctly rounded value, the float parse's exact
     bits (``-0.0`` included). Every row's count is checked from the positions of the values' ends.
     """
-    if n < 1 or per_row < 1:
+    n = raw.count(b"\n") if n is None else n
+    if n < 1 or per_row < 1 or (out is not None and len(out) < n):
         return None
-    first = raw.split(None, 1)
+    first = raw[:256].split(None, 1)  # the first value (a longer one fails the checks below)
     k = len(first[0]) - first[0].find(b".") - 1 if first and b"." in first[0] else 0
     if k < 1:
         return None
@@ -155,12 +167,12 @@ def _decimals(raw: bytes, n: int, per_row: int) -> np.ndarray | None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            m = np.fromstring(raw.replace(b".", b"").decode("ascii"), dtype=np.int64, sep=" ")
+            m = np.fromstring(raw.replace(b".", b""), dtype=np.int64, sep=" ")
         except ValueError:
             return None
     if m.size != n_tok or not (m.size and -_EXACT < m.min() and m.max() < _EXACT):
         return None
-    vals = m / 10.0**k
+    vals = np.divide(m, 10.0**k, out=None if out is None else out[:n].reshape(-1))
     zero = np.flatnonzero(m == 0)
     if zero.size:  # "-0.000000" is -0.0, as the float parse gives: the byte before the zeros ahead of the point
         p = ends[zero] - k - 1
