@@ -92,20 +92,36 @@ def root_location(rest_quats: np.ndarray, rest_heads: np.ndarray, root_pos_m: np
     return rot.rotate(rot.conjugate(r0), np.asarray(root_pos_m, dtype=float) - rest_heads[0])
 
 
+#: Frames per step of :func:`pose_channels`.
+CHANNEL_CHUNK = 8192
+
+
 def pose_channels(
     rest_quats: np.ndarray, rest_heads: np.ndarray, quats: np.ndarray, root_pos_m: np.ndarray | None
 ) -> ChannelSet:
-    """Bone rotations (sign-continuous) and pelvis location as channels, ``[23·4 (+3), F]``."""
-    basis = rot.make_continuous(to_basis(rest_quats, quats), axis=0)  # [F, 23, 4]
+    """Bone rotations (sign-continuous) and pelvis location as channels, ``[23·4 (+3), F]`` float32 (what the
+    curves store). Computed :data:`CHANNEL_CHUNK` frames at a time into the output, each chunk's signs carried
+    on from the frame before it: the numbers of the whole-take form without its full-size temporaries."""
+    quats = np.asarray(quats)
+    n, n_rot = quats.shape[0], quats.shape[1] * 4
+    values = np.empty((n_rot + (0 if root_pos_m is None else 3), n), dtype=np.float32)
+    rows = values[:n_rot].reshape(quats.shape[1], 4, n)
+    before, sign = None, None  # the previous chunk's last basis (as computed) and the sign it was given
+    for s in range(0, n, CHANNEL_CHUNK):
+        basis = to_basis(rest_quats, quats[s:s + CHANNEL_CHUNK])  # [f, 23, 4]
+        if before is None:
+            cont = rot.make_continuous(basis, axis=0)
+        else:
+            cont = rot.make_continuous(np.concatenate((before[None], basis)), axis=0)[1:] * sign[:, None]
+        rows[:, :, s:s + len(basis)] = cont.transpose(1, 2, 0)
+        before, sign = basis[-1], np.sign(np.einsum("si,si->s", cont[-1], basis[-1]))
     paths = [(f'pose.bones["{name}"].rotation_quaternion', k, name)
              for name in armature.BONE_NAMES for k in range(4)]
-    values = basis.transpose(1, 2, 0).reshape(-1, basis.shape[0])
-    out = ChannelSet(paths, values)
     if root_pos_m is not None:
-        loc = root_location(rest_quats, rest_heads, root_pos_m)
+        values[n_rot:] = root_location(rest_quats, rest_heads, root_pos_m).T
         name = armature.BONE_NAMES[0]
-        out = out + ChannelSet([(f'pose.bones["{name}"].location', k, name) for k in range(3)], loc.T)
-    return out
+        paths += [(f'pose.bones["{name}"].location', k, name) for k in range(3)]
+    return ChannelSet(paths, values)
 
 
 def rotation_channels(bones: Sequence[str], modes: Sequence[str], basis: np.ndarray) -> ChannelSet:

@@ -8,14 +8,13 @@ path to name the line or frame (:func:`bad_token`, :func:`implausible`).
 """
 from __future__ import annotations
 
-import os
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from ..parallel import thread_map
 from ..take import TakeError
 
 #: A value a reader takes from a file beyond ±this is corruption, not motion (10 km in millimetres,
@@ -43,8 +42,6 @@ _END = " inf "
 CHUNK_ROWS = 2048
 #: The same for :func:`parse_row_bytes`: bytes of text per step.
 CHUNK_BYTES = 1 << 22
-#: Threads :func:`parse_row_bytes` uses at most (fewer on fewer cores): part of each step holds the GIL.
-PARSE_THREADS = 4
 #: Bytes a row of plain decimals may hold besides digits (sign, point, blanks): anything else (an exponent,
 #: ``nan``, a letter) takes the general parse.
 _PLAIN = b"0123456789.-+ \t\r\n"
@@ -96,7 +93,7 @@ def parse_row_bytes(raw: bytes, n_rows: int, per_row: int, start: int = 0, stop:
     ±:data:`MAX_ABS`, else None (the reader then takes its rows' path, which names a bad line).
 
     The text is never decoded or split into lines: blocks of about :data:`CHUNK_BYTES` that end at a
-    newline go to the fast path, on up to :data:`PARSE_THREADS` threads (numpy's comparisons and
+    newline go to the fast path, on up to :data:`..parallel.MAX_THREADS` threads (numpy's comparisons and
     divisions run outside the GIL; a one-hour BVH on 2 cores: 6.0 → 3.4 s), each into its own rows.
     """
     stop = len(raw) if stop is None else stop
@@ -117,11 +114,7 @@ def parse_row_bytes(raw: bytes, n_rows: int, per_row: int, start: int = 0, stop:
         got = _decimals(part, counts[i], per_row, out=out[first[i]:])
         return got is not None and in_range(got)
 
-    threads = min(PARSE_THREADS, os.cpu_count() or 1, len(bounds))
-    if threads <= 1:
-        return out if all(map(block, range(len(bounds)))) else None
-    with ThreadPoolExecutor(threads, thread_name_prefix="sparsepose-parse") as pool:
-        return out if all(pool.map(block, range(len(bounds)))) else None
+    return out if all(thread_map(block, range(len(bounds)))) else None
 
 
 def _parse_decimals(rows: Sequence[str], per_row: int) -> np.ndarray | None:
