@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import body, grounding, knee_confidence, metrics, modes, smoothing
+from . import body, grounding, knee_confidence, metrics, modes, parallel, smoothing
 from . import rotations as rot
 from .filter import FilterParams
 from .network import Model, NetworkOutput, choose_model
@@ -96,19 +96,15 @@ def estimate(take: Take, model: Model, mode: str = "rts", strength: float | None
     if with_acc:  # the import and batch reports show the take's notes (a take without acceleration reads as before)
         take = replace(take, meta=dict(take.meta, notes=notes(take.meta) + [model_note]))
     take = take if abs(take.fps - model.fps) < 1e-6 and take.time_s is None else resample(take, model.fps)
-    sensors, valid = take.sensors()
-    net = model.predict(sensors, valid, pelvis_relative=take.sensors_pelvis_relative,
-                        acc=take.sensor_acc if model.takes_acceleration else None)
-    pelvis = features_pelvis(sensors, valid, take.sensors_pelvis_relative)
+    sensors, valid = take.sensors()  # the network reads every frame; the take shown is cut to its reference
     ref = take if reference is None else resample(reference, model.fps)
     if ref is not None and ref.segment_quats is None:
         ref = None
+    full = take
     if ref is not None:
         n = min(ref.n_frames, take.n_frames)
         if n < take.n_frames:
             take = take.slice(0, n)
-            net = net.head(n)
-            pelvis = pelvis[:n]
         ref = ref.slice(0, n)
     if height_m or ref is None:
         offsets = take.offsets(height_m)
@@ -120,6 +116,15 @@ def estimate(take: Take, model: Model, mode: str = "rts", strength: float | None
             raise TakeError("root 'reference' needs a root path, and neither the take nor its reference has one "
                             "(use 'contacts' or 'in_place')", take.source)
         source_root = np.tile(body.standing_root(offsets), (take.n_frames, 1))  # a reference without root motion
+    # computed once per take and reused by every re-smoothing; on a thread while onnxruntime runs the network
+    ref_pos = None if ref is None else parallel.background(metrics.positions, ref.segment_quats, ref.offsets(),
+                                                           source_root, frames=take.n_frames)
+    net = model.predict(sensors, valid, pelvis_relative=full.sensors_pelvis_relative,
+                        acc=full.sensor_acc if model.takes_acceleration else None)
+    pelvis = features_pelvis(sensors, valid, full.sensors_pelvis_relative)
+    if take.n_frames < full.n_frames:
+        net = net.head(take.n_frames)
+        pelvis = pelvis[:take.n_frames]
     est = Estimate(
         take=take, network=net, pelvis_quats=pelvis, quats=net.rel_quats, root_pos_m=source_root, offsets_m=offsets,
         mode=mode, strength=0.0, reference_quats=None if ref is None else ref.segment_quats,
@@ -130,8 +135,8 @@ def estimate(take: Take, model: Model, mode: str = "rts", strength: float | None
         root_mode=root, source_root_m=source_root, model_note=model_note,
         knee_confidence=knee_confidence.for_network(net, offsets, model.fps, model.path, model.has_variance),
     )
-    if ref is not None:  # computed once per take, reused by every re-smoothing
-        est.reference_positions_m = metrics.positions(est.reference_quats, est.reference_offsets_m, source_root)
+    if ref_pos is not None:
+        est.reference_positions_m = ref_pos.result()
     return resmooth(est, mode, strength)
 
 

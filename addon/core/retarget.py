@@ -60,8 +60,6 @@ _FEET = {body.INDEX[s] for s in ("LeftFoot", "RightFoot", "LeftToe", "RightToe")
 _SPINE = [body.INDEX[s] for s in ("Pelvis", "L5", "L3", "T12", "T8")]
 _AXES = np.eye(3)
 #: Torso segments keep the zero pose's upright body frame as their T-pose frame (no bone aim).
-#: Takes this long run the per-segment products on threads (shorter ones: the threads cost more than they give).
-PARALLEL_FROM_FRAMES = 20_000
 _TORSO = {body.INDEX[s] for s in ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head")}
 
 
@@ -288,14 +286,13 @@ def retarget(
     # Orientations.
     # Each loop below writes one segment per item (threads on a long take: parallel.thread_map).
     q = np.empty((n_frames, body.N_SEGMENTS, 4))
-    big = n_frames >= PARALLEL_FROM_FRAMES
 
     def orient(s: int) -> None:
         post = rot.multiply(rot.conjugate(motion.rest_rot[rj[s]]), rot.multiply(m0, tcor[s]))
         q[:, s] = rot.multiply(rot.multiply(w, motion.rot[:, rj[s]]), post)
 
-    thread_map(orient, rj, parallel=big)
-    src = dict(zip(oj, thread_map(lambda j: rot.rotate(w, motion.pos[:, j]) * units_m, oj.values(), parallel=big)))
+    thread_map(orient, rj, frames=n_frames)
+    src = dict(zip(oj, thread_map(lambda j: rot.rotate(w, motion.pos[:, j]) * units_m, oj.values(), frames=n_frames)))
 
     def aim(s: int) -> None:
         # Where joints between the rotation joint and the child move (two neck joints), turn the segment
@@ -304,12 +301,12 @@ def retarget(
         if c is not None and c in oj and np.linalg.norm(offsets[c]) >= 1e-6:
             q[:, s] = rot.multiply(_shortest_arc(rot.rotate(q[:, s], offsets[c]), src[c] - src[s]), q[:, s])
 
-    thread_map(aim, sorted(rj), parallel=big)
+    thread_map(aim, sorted(rj), frames=n_frames)
     # Both ends are source joints: the mean local offset over the take (equal to the zero-pose value on
     # rigid chains; exact when an intermediate joint holds a constant rotation).
     both = [s for s in range(1, body.N_SEGMENTS) if s in oj and body.PARENTS[s] in rj and body.PARENTS[s] in oj]
     means = thread_map(lambda s: rot.rotate(rot.conjugate(q[:, body.PARENTS[s]]), src[s] - src[body.PARENTS[s]])
-                       .mean(axis=0), both, parallel=big)
+                       .mean(axis=0), both, frames=n_frames)
     for s, m in zip(both, means):
         offsets[s] = m
     for a, b in zip(known[:-1], known[1:]):

@@ -4,7 +4,7 @@ import threading
 import numpy as np
 import pytest
 
-from addon.core import parallel, retarget
+from addon.core import parallel
 from addon.core.readers import read_take
 
 
@@ -19,7 +19,7 @@ def test_thread_map_keeps_the_order_uses_threads_and_raises_the_first_error(monk
     assert parallel.thread_map(work, range(50)) == [i * i for i in range(50)]
     assert any(name.startswith("sparsepose") for name in seen)
     seen.clear()
-    assert parallel.thread_map(work, range(5), parallel=False) == [0, 1, 4, 9, 16]
+    assert parallel.thread_map(work, range(5), frames=parallel.FROM_FRAMES - 1) == [0, 1, 4, 9, 16]
     assert seen == {threading.current_thread().name}
 
     def bad(i):
@@ -31,13 +31,21 @@ def test_thread_map_keeps_the_order_uses_threads_and_raises_the_first_error(monk
         parallel.thread_map(bad, range(8))
 
 
-def test_the_threaded_retarget_is_bit_identical_to_the_serial_one(shared_data, monkeypatch):
+def test_the_threaded_reader_and_retarget_are_bit_identical_to_the_serial_ones(shared_data, monkeypatch):
     path = shared_data / "cmu_iclone" / "001" / "001_01.bvh"
-    monkeypatch.setattr(retarget, "PARALLEL_FROM_FRAMES", 10**9)
+    monkeypatch.setattr(parallel, "FROM_FRAMES", 10**9)
     serial = read_take(path)
-    monkeypatch.setattr(retarget, "PARALLEL_FROM_FRAMES", 1)
+    monkeypatch.setattr(parallel, "FROM_FRAMES", 1)
     monkeypatch.setattr(parallel.os, "cpu_count", lambda: 4)
     threaded = read_take(path)
     for a, b in ((serial.segment_quats, threaded.segment_quats), (serial.offsets_m, threaded.offsets_m),
                  (serial.root_pos_m, threaded.root_pos_m)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_background_gives_the_result_or_the_error_of_its_function(monkeypatch):
+    monkeypatch.setattr(parallel.os, "cpu_count", lambda: 2)
+    assert parallel.background(sum, [1, 2, 3]).result() == 6
+    assert parallel.background(sum, [1, 2], frames=10).result() == 3  # a short take: here and now
+    with pytest.raises(ZeroDivisionError):
+        parallel.background(lambda: 1 / 0).result()

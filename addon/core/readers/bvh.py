@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import rotations as rot
+from ..parallel import thread_map
 from ..retarget import SourceMotion, retarget
 from ..take import Take, TakeError, check_frame_time, nominal_fps
 from . import auto_map
@@ -261,38 +262,35 @@ def bvh_motion(bvh: BvhFile, needed: set[str] | None = None) -> SourceMotion:
                 while k >= 0 and not active[k]:
                     active[k] = True
                     k = joints[k].parent
-    col = 0
+    cols = np.cumsum([0] + [len(jt.channels) for jt in joints])
     for j, jt in enumerate(joints):
-        block = bvh.data[:, col:col + len(jt.channels)]
-        col += len(jt.channels)
-        if not active[j]:
-            rest[j] = (rest[jt.parent] if jt.parent >= 0 else 0.0) + jt.offset
-            continue
+        rest[j] = (rest[jt.parent] if jt.parent >= 0 else 0.0) + jt.offset
+
+    def local(j: int) -> None:  # the joint's own rotation and translation, into its rows (threads: one joint each)
+        jt = joints[j]
+        block = bvh.data[:, cols[j]:cols[j + 1]]
         rot_idx = [k for k, c in enumerate(jt.channels) if c.endswith("rotation")]
         pos_idx = {c[0]: k for k, c in enumerate(jt.channels) if c.endswith("position")}
         if rot_idx:
             order = "".join(jt.channels[k][0] for k in rot_idx)
-            local = rot.from_euler(np.radians(block[:, rot_idx]), order)
+            g_rot[:, j] = rot.from_euler(np.radians(block[:, rot_idx]), order)
         else:
-            local = rot.identity((n_frames,))
-        trans = np.broadcast_to(jt.offset, (n_frames, 3)).copy()
-        if pos_idx:
-            p = np.zeros((n_frames, 3))
-            for a, k in pos_idx.items():
-                p[:, "XYZ".index(a)] = block[:, k]
-            for a in pos_idx:
-                ax = "XYZ".index(a)
-                off = jt.offset[ax]
-                add = abs(off) > 1e-6 and abs(np.median(p[:, ax])) < 0.25 * abs(off)
-                trans[:, ax] = p[:, ax] + (off if add else 0.0)
-        if jt.parent < 0:
-            g_rot[:, j] = local
-            g_pos[:, j] = trans
-            rest[j] = jt.offset
-        else:
-            g_rot[:, j] = rot.multiply(g_rot[:, jt.parent], local)
-            g_pos[:, j] = g_pos[:, jt.parent] + rot.rotate(g_rot[:, jt.parent], trans)
-            rest[j] = rest[jt.parent] + jt.offset
+            g_rot[:, j, 0] = 1.0
+        trans = g_pos[:, j]
+        trans[:] = jt.offset
+        for a, k in pos_idx.items():
+            ax = "XYZ".index(a)
+            off = jt.offset[ax]
+            add = abs(off) > 1e-6 and abs(np.median(block[:, k])) < 0.25 * abs(off)
+            trans[:, ax] = block[:, k] + (off if add else 0.0)
+
+    moving = np.flatnonzero(active)
+    thread_map(local, moving, frames=n_frames)
+    for j in moving:  # parents first (file order): local → global in place
+        parent = joints[j].parent
+        if parent >= 0:
+            g_pos[:, j] = g_pos[:, parent] + rot.rotate(g_rot[:, parent], g_pos[:, j])
+            rot.multiply_into(g_rot[:, parent], g_rot[:, j], g_rot[:, j])
     end_sites = {j: rest[j] + jt.end_site for j, jt in enumerate(joints) if jt.end_site is not None}
     return SourceMotion(
         names=[jt.name for jt in joints], parents=[jt.parent for jt in joints], rest_pos=rest,
