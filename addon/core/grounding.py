@@ -50,6 +50,7 @@ import numpy as np
 
 from . import body
 from .features import forward_fill
+from .parallel import thread_map
 from . import rotations as rot
 
 #: Heel height below the ankle, as a fraction of body height (also :func:`body.standing_root`'s rule).
@@ -309,7 +310,9 @@ def pin_legs(quats: np.ndarray, offsets_m: np.ndarray, root_m: np.ndarray, conta
     size = np.linalg.norm(hold, axis=-1, keepdims=True)
     hold *= np.minimum(1.0, PIN_MAX_M / np.maximum(size, 1e-12))
     lowest = np.empty((n, 2))
-    for f, (up, lo, ft, _) in enumerate(_LEGS):
+
+    def leg(f: int) -> None:  # one leg's segments and column of ``lowest`` (threads: a leg each)
+        up, lo, ft, _ = _LEGS[f]
         hip, knee, ankle = pts[:, f, 0], pts[:, f, 1], pts[:, f, 2]
         target = ankle.copy()
         target[:, :2] += hold[:, f]
@@ -317,6 +320,8 @@ def pin_legs(quats: np.ndarray, offsets_m: np.ndarray, root_m: np.ndarray, conta
         # the foot keeps its orientation, so its soles move with the ankle (a target out of reach lifts it)
         lift = hip[:, 2] + _rotate_fixed(q[:, up].T, o[lo])[2] + _rotate_fixed(q[:, lo].T, o[ft])[2] - ankle[:, 2]
         lowest[:, f] = pts[:, f, 3:, 2].min(axis=-1) + lift
+
+    thread_map(leg, range(len(_LEGS)), frames=n)
     root[:, 2] = -lowest.min(axis=-1)
     return q, root
 

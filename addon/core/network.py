@@ -9,12 +9,13 @@ Q estimates and the measured metrics. :meth:`Model.stream` gives the one-sample 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from . import body, features
+from . import body, features, parallel
 from . import rotations as rot
 from .filter.params import FilterParams
 from .network_session import NetworkSession
@@ -97,12 +98,11 @@ class Model:
         self.has_quats = self.session.has_quats
         #: the model reads the accelerometers too (``config["acceleration"]``, :mod:`.features`)
         self.takes_acceleration = features.takes_acceleration(self.config)
+        self._threaded: NetworkSession | None = None  # :meth:`_take_session`
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Model":
         """Load ``path`` (default: the shipped model) and the JSON metadata beside it."""
-        import onnxruntime as ort
-
         path = Path(path) if path else DEFAULT_MODEL
         meta_file = metadata_path(path)
         if not path.is_file():
@@ -110,12 +110,20 @@ class Model:
         if not meta_file.is_file():
             raise TakeError(f"model metadata {meta_file.name} not found beside the model", path)
         meta = json.loads(meta_file.read_text())
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
-        session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        return cls(path, meta, session)
+        return cls(path, meta, _ort_session(path, 1))
+
+    def _take_session(self, n_frames: int) -> NetworkSession:
+        """The session a whole take of ``n_frames`` runs on: for a long one on a machine with more cores, a
+        second session of the same graph with that many intra-op threads (not spinning; the same numbers,
+        a one-hour take 1.44 → 1.11 s on 2 cores), made once; else the one the stream shares (one thread,
+        for the live step's latency)."""
+        threads = min(parallel.MAX_THREADS, os.cpu_count() or 1)
+        if n_frames < parallel.FROM_FRAMES or threads < 2 or not self.path.is_file():
+            return self.session
+        if self._threaded is None:
+            self._threaded = NetworkSession(_ort_session(self.path, threads), self.config,
+                                            float(self.meta.get("variance_scale", 1.0)))
+        return self._threaded
 
     @property
     def filter_params(self) -> FilterParams:
@@ -143,15 +151,16 @@ class Model:
         n = x.shape[0]
         rel = np.empty((n, body.N_SEGMENTS, 4))
         log_var = None
+        session = self._take_session(n)
         for s in range(0, n, chunk):
             e = min(n, s + chunk)
-            y, lv, qs = self.session.run(x[s:e])
-            self.session.decode(y, qs, limbs[s:e], out=rel[s:e])
+            y, lv, qs = session.run(x[s:e])
+            session.decode(y, qs, limbs[s:e], out=rel[s:e])
             if lv is not None:
                 if log_var is None:
                     log_var = np.empty((n, lv.shape[1]), dtype=lv.dtype)
                 log_var[s:e] = lv
-        return NetworkOutput(rel, None, ok, log_var, self.session.expand_variance, self.session.variance_rows)
+        return NetworkOutput(rel, None, ok, log_var, session.expand_variance, session.variance_rows)
 
     def stream(self, pelvis_relative: bool = False, variance: bool = True) -> NetworkStream:
         """A streaming estimator (:class:`.network_stream.NetworkStream`) with its own window state (live mode).
@@ -159,6 +168,19 @@ class Model:
         ``variance``: False when the caller's smoothing does not read the variance (saves its computation).
         """
         return NetworkStream(self.session, pelvis_relative, variance, name=self.path.name)
+
+
+def _ort_session(path: Path, threads: int) -> "onnxruntime.InferenceSession":
+    """An onnxruntime CPU session of ``path`` with ``threads`` intra-op threads that sleep when idle."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.log_severity_level = 3
+    if threads > 1:
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
 _LOADED: dict[tuple[str, int], Model] = {}

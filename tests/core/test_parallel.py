@@ -49,3 +49,19 @@ def test_background_gives_the_result_or_the_error_of_its_function(monkeypatch):
     assert parallel.background(sum, [1, 2], frames=10).result() == 3  # a short take: here and now
     with pytest.raises(ZeroDivisionError):
         parallel.background(lambda: 1 / 0).result()
+
+
+def test_a_long_take_runs_on_a_threaded_session_with_the_same_numbers(monkeypatch):
+    from addon.core.network import Model
+    from scripts.devkit import synthetic
+
+    model = Model.load()
+    sensors, valid = synthetic.walking_take(30.0).sensors()  # 1,800 frames
+    one = model.predict(sensors, valid)
+    assert model._threaded is None  # a short take: the stream's one-thread session
+    monkeypatch.setattr(parallel, "FROM_FRAMES", 100)
+    monkeypatch.setattr(parallel.os, "cpu_count", lambda: 2)
+    threaded = model.predict(sensors, valid)
+    assert model._threaded is not None and model._threaded is not model.session
+    np.testing.assert_array_equal(threaded.rel_quats, one.rel_quats)
+    np.testing.assert_array_equal(threaded.variance, one.variance)
