@@ -175,7 +175,7 @@ def log(q: np.ndarray) -> np.ndarray:
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle (rad) between unit quaternions: ``2·acos(min(1, |⟨a, b⟩|))``."""
-    d = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    d = np.abs(np.einsum("...i,...i->...", np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
     return 2.0 * np.arccos(np.minimum(1.0, d))
 
 

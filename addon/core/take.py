@@ -220,11 +220,14 @@ def nominal_fps(frame_time_s: float) -> float:
 def check_quats(q: np.ndarray, source: str, what: str, tolerance: float = 0.05) -> np.ndarray:
     """Normalise quaternions ``[F, ..., 4]`` whose norm is within ``tolerance`` of 1; raise otherwise."""
     q = np.asarray(q, dtype=float)
-    bad = ~np.isfinite(q).all(-1)
-    if bad.any():
-        f = int(np.argwhere(bad)[0][0])
-        raise TakeError(f"{what} is not a finite number (expected a unit quaternion w, x, y, z)", source, frame=f)
-    n = np.linalg.norm(q, axis=-1)
+    n = np.sqrt(np.einsum("...i,...i->...", q, q))  # NaN or inf in any component makes the norm so too
+    if not np.isfinite(n).all():
+        bad = ~np.isfinite(q).all(-1)
+        if bad.any():
+            f = int(np.argwhere(bad)[0][0])
+            raise TakeError(f"{what} is not a finite number (expected a unit quaternion w, x, y, z)", source,
+                            frame=f)
+        n = np.linalg.norm(q, axis=-1)  # finite but too large to square: the norm check below names it
     off = np.abs(n - 1.0) > tolerance
     if off.any():
         f = int(np.argwhere(off)[0][0])
