@@ -18,6 +18,9 @@ replaces (and sets a missing axis to 0): the same on every joint of the files in
 or 105 cm too low (CC_Base). Non-root position channels (ReActIdle: 6 channels on most joints,
 equal to the OFFSET) replace it, so a joint that does translate (a stretch) is followed.
 
+The take's rate is ``1 / Frame Time``, or the whole rate a rounded one stands for (``0.016667`` → 60 Hz,
+``.0083333`` → 120 Hz: :func:`..take.nominal_fps`), so such a take is not resampled by a few ppm.
+
 The rest (what "as in the T-pose" means) comes from the zero pose when it gives a body frame,
 else from the standing frames of the motion (:mod:`.rest`; ``rest=`` forces either).
 ``meta["rest_rule"]`` says which ("zero pose" / "from motion", with ``meta["rest_note"]``);
