@@ -22,6 +22,7 @@ import numpy as np
 
 from ..core import body
 from ..core import rotations as rot
+from ..core.parallel import thread_map
 from . import armature, compat
 
 GROUP_PROPS = "SparsePose"
@@ -262,23 +263,34 @@ def write(
     return action
 
 
+def armature_channels(takes: Sequence[tuple[bpy.types.Object, np.ndarray, np.ndarray | None]]) -> list[ChannelSet]:
+    """:func:`pose_channels` of each ``(obj, quats, root_pos_m)`` against its own rest pose: numpy only after
+    the rest poses are read, so a long take's armatures (the estimate and its reference) are computed side by
+    side on threads (:func:`..core.parallel.thread_map`)."""
+    rests = [armature.rest_pose(obj) for obj, _, _ in takes]
+    frames = max((len(q) for _, q, _ in takes), default=0)
+    return thread_map(lambda k: pose_channels(*rests[k], takes[k][1], takes[k][2]), range(len(takes)),
+                      frames=frames)
+
+
 def bake_pose(
     obj: bpy.types.Object, quats: np.ndarray, root_pos_m: np.ndarray | None, *, frame_start: float = 1.0,
     props: dict[str, np.ndarray] | None = None, new_action: bool = False, action_name: str | None = None,
-    samples: bool = False, progress: Progress = None,
+    samples: bool = False, progress: Progress = None, channels: ChannelSet | None = None,
 ) -> bpy.types.Action:
     """Bake a whole take onto ``obj``: ``quats [F, 23, 4]`` core global orientations,
     ``root_pos_m [F, 3]`` (or None), optional animated custom properties ``props`` (name → ``[F]``).
 
     One key per frame per channel at ``frame_start + k``; with ``samples`` the pose curves are F-curve
-    samples (the property curves stay keyframes: the overlay reads them back). Object mode; touches
-    the object's pose-bone rotation modes, custom properties named in ``props`` and its action.
+    samples (the property curves stay keyframes: the overlay reads them back). ``channels``: this take's
+    :func:`armature_channels` when already computed. Object mode; touches the object's pose-bone rotation
+    modes, custom properties named in ``props`` and its action.
     """
-    rest_quats, rest_heads = armature.rest_pose(obj)
+    if channels is None:
+        channels = armature_channels([(obj, quats, root_pos_m)])[0]
     for pb in obj.pose.bones:
         if pb.rotation_mode != "QUATERNION":
             pb.rotation_mode = "QUATERNION"
-    channels = pose_channels(rest_quats, rest_heads, quats, root_pos_m)
     frames = float(frame_start) + np.arange(channels.values.shape[1], dtype=float)
     if not (samples and props):
         if props:

@@ -217,8 +217,15 @@ def bake_estimate(
     elif state.PROP_VALID in obj.keys():
         del obj[state.PROP_VALID]
     samples = bake.use_samples(obj.sparsepose.curve_storage, len(quats))
+    takes = [(obj, quats, root)]
+    ref = obj.sparsepose.reference
+    if with_reference and ref is not None and est.reference_quats is not None:
+        ref_root = est.root_pos_m if est.source_root_m is None else est.source_root_m  # where the reference was
+        takes.append((ref, est.reference_quats if same else sample.quats(est.reference_quats),
+                      ref_root if same else sample.linear(ref_root)))
+    channels = bake.armature_channels(takes)  # both armatures' curves side by side
     bake.bake_pose(obj, quats, root, frame_start=frame_start, props=props, new_action=new_action,
-                   samples=samples, progress=progress)
+                   samples=samples, progress=progress, channels=channels[0])
     frames = float(frame_start) + np.arange(len(quats), dtype=float)
     mean, peak = knee_summary(est.knee_error, est.metrics)
     if mean is not None:
@@ -228,12 +235,10 @@ def bake_estimate(
     else:
         state.put_series(obj, None)
     markers.after_bake(obj, frames, props)  # the predicted series and the "check" markers (when on)
-    ref = obj.sparsepose.reference
-    if with_reference and ref is not None and est.reference_quats is not None:
-        rq = est.reference_quats if same else sample.quats(est.reference_quats)
-        ref_root = est.root_pos_m if est.source_root_m is None else est.source_root_m  # where the reference was
-        bake.bake_pose(ref, rq, ref_root if same else sample.linear(ref_root), frame_start=frame_start,
-                       new_action=new_action, samples=samples)
+    if len(takes) > 1:
+        _, rq, rr = takes[1]
+        bake.bake_pose(ref, rq, rr, frame_start=frame_start, new_action=new_action, samples=samples,
+                       channels=channels[1])
     handlers.update_knee_colors(obj, bpy.context.scene.frame_current)
     return frames
 
