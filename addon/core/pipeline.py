@@ -190,11 +190,14 @@ def resmooth(est: Estimate, mode: str, strength: float | None = None, root: str 
     if est.reference_quats is not None:
         ref, ref_off, ref_root = est.reference_quats, est.reference_offsets_m, est.source_root_m
         pe = metrics.positions(quats, ref_off, ref_root)  # one forward-kinematics pass for both scores
-        out.metrics, out.knee_error = metrics.score_with_knee_error(
-            quats, ref, ref_off, ref_root, est.fps, ref_pos=est.reference_positions_m, est_pos=pe)
-        pe += (np.asarray(shown, float) - ref_root)[:, None, :]  # the same body moved to the root shown
-        out.metrics.update(metrics.ground_scores(quats, shown, ref, ref_root, ref_off, est.fps,
-                                                 ref_pos=est.reference_positions_m, pos=pe))
+        moved = pe + (np.asarray(shown, float) - ref_root)[:, None, :]  # the same body moved to the root shown
+        pose, ground = parallel.thread_map(lambda score: score(), [  # independent: side by side on a long take
+            lambda: metrics.score_with_knee_error(quats, ref, ref_off, ref_root, est.fps,
+                                                  ref_pos=est.reference_positions_m, est_pos=pe),
+            lambda: metrics.ground_scores(quats, shown, ref, ref_root, ref_off, est.fps,
+                                          ref_pos=est.reference_positions_m, pos=moved)], frames=len(quats))
+        out.metrics, out.knee_error = pose
+        out.metrics.update(ground)
     return out
 
 
