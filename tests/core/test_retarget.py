@@ -288,3 +288,21 @@ def test_rig_solver_is_the_documented_formula_per_frame_and_per_take():
         assert np.allclose(solver.basis(quats[f]), got[f], atol=1e-15)  # live: one frame, the same numbers
     cont = rig_map.solve(quats, segs, m, align, rest, follows, parent_rest)
     assert np.allclose(rot.canonical(cont), rot.canonical(got), atol=1e-12)
+
+
+def test_shortest_arc_turns_a_onto_b_and_stays_unit_where_the_arc_is_undefined():
+    from addon.core.retarget import _shortest_arc
+
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(200, 3)) * 5.0, rng.normal(size=(200, 3)) * 0.01  # lengths do not matter
+    q = _shortest_arc(a, b)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
+    turned = rot.rotate(q, a / np.linalg.norm(a, axis=-1, keepdims=True))
+    np.testing.assert_allclose(turned, b / np.linalg.norm(b, axis=-1, keepdims=True), atol=1e-9)
+    axis = np.cross(a, b)  # the smallest rotation: about a × b, by the angle between them
+    np.testing.assert_allclose(np.cross(q[:, 1:], axis), 0.0, atol=1e-9)
+    same = _shortest_arc(np.array([[0.0, 0.0, 2.0]]), np.array([[0.0, 0.0, 7.0]]))
+    np.testing.assert_allclose(same, rot.identity((1,)), atol=1e-15)
+    for x, y in (([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]), ([0.0, 0.0, 0.0], [0.0, 1.0, 0.0]), ([1e-300, 0, 0], [0, 1e-300, 0])):
+        out = _shortest_arc(np.array(x), np.array(y))  # opposite, zero or underflowing: a unit quaternion, no NaN
+        assert np.isfinite(out).all() and abs(np.linalg.norm(out) - 1.0) < 1e-12, (x, y, out)
