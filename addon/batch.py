@@ -352,6 +352,18 @@ def run_jobs(
     return results  # type: ignore[return-value]
 
 
+#: ``active`` from :func:`begin_commit` until the take's result is in (sent by a worker, or handed on in
+#: this process): a stop that comes meanwhile waits for it (``deferred`` in a worker).
+_COMMIT = {"active": False, "deferred": False}
+
+
+def begin_commit() -> None:
+    """Say that the take's finished outputs are being moved into place: from now a stop (Ctrl-C in this
+    process, the parent's SIGTERM in a worker) waits until this take's result is in, so a take whose
+    outputs are in place is never reported interrupted."""
+    _COMMIT["active"] = True
+
+
 class _CtrlC:
     """Context manager: Ctrl-C raises KeyboardInterrupt *and* leaves a flag (:meth:`check` raises it
     again), because ``bpy`` runs Python handlers that swallow a KeyboardInterrupt (file loads) and a
@@ -366,7 +378,8 @@ class _CtrlC:
 
     def _on(self, _sig, _frame):
         self.stop.set()
-        raise KeyboardInterrupt
+        if not _COMMIT["active"]:  # a take putting its outputs in place ends first; check() stops after it
+            raise KeyboardInterrupt
 
     def __enter__(self) -> "_CtrlC":
         import signal
@@ -393,7 +406,9 @@ def _run_here(jobs: Sequence[Job], worker, initializer, initargs, finish) -> Non
             initializer(*initargs)
         for i, job in enumerate(jobs):
             ctrl_c.check()
-            finish(i, _guarded(worker, job))
+            result = _guarded(worker, job)
+            _COMMIT["active"] = False
+            finish(i, result)
         ctrl_c.check()
 
 
@@ -419,6 +434,9 @@ def _process_main(conn, parent_pid: int, worker, initializer, initargs) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the workers
 
     def stop(_sig, _frame):  # the parent's stop: unwind, so a take's temporary files are deleted
+        if _COMMIT["active"]:
+            _COMMIT["deferred"] = True  # its outputs are in place: the result is sent first
+            return
         raise SystemExit(143)
 
     signal.signal(signal.SIGTERM, stop)
@@ -432,7 +450,11 @@ def _process_main(conn, parent_pid: int, worker, initializer, initargs) -> None:
         if msg is None:
             return
         i, job = msg
-        conn.send((i, _guarded(worker, job)))
+        result = _guarded(worker, job)
+        _send(conn, (i, result))
+        _COMMIT["active"] = False
+        if _COMMIT["deferred"]:
+            raise SystemExit(143)
 
 
 def _run_processes(jobs: Sequence[Job], worker, n: int, initializer, initargs, finish) -> None:
@@ -498,6 +520,10 @@ def _run_processes(jobs: Sequence[Job], worker, n: int, initializer, initargs, f
             deadline = time.monotonic() + STOP_GRACE_S
             for proc in busy:
                 proc.join(max(0.0, deadline - time.monotonic()))
+            for conn, _ in list(busy.values()):  # a take finished as the stop came: it counts
+                got = _recv(conn)
+                if got is not None:
+                    finish(*got)
             raise
         finally:
             for proc in list(busy) + idle:

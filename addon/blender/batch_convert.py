@@ -188,6 +188,7 @@ def convert(job: Job) -> Result:
                 title = f"{job.name}: knee error, {est.model_name} network vs {est.mode} (strength {est.strength:.2f})"
                 report.knee_error_plot(staged[png], est.fps, knee_series(est), title)
                 outputs["plot"] = png.name
+        batch.begin_commit()  # from here a stop waits for this take's result (its outputs are in place)
         for final, tmp in staged.items():
             os.replace(tmp, final)
         staged.clear()

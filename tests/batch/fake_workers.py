@@ -35,3 +35,16 @@ def sleepy(job: Job) -> Result:
     _mark(job, "start")
     time.sleep(60)
     return ok(job)
+
+
+def slow_commit(job: Job) -> Result:
+    """Puts its output in place (``batch.begin_commit``), then takes a second before its result is in: a
+    stop that lands in that second must still see the take converted."""
+    from addon import batch
+
+    _mark(job, "start")
+    batch.begin_commit()
+    (Path(job.options.out_dir) / f"{job.name}.out").write_text("done")
+    _mark(job, "commit")
+    time.sleep(1.0)
+    return Result(job.name, job.path, None, True, frames=1)

@@ -139,3 +139,44 @@ def test_a_dead_blender_child_is_tried_once_more(tmp_path):
             "os.kill(os.getpid(), signal.SIGKILL)\n")
     r = batch.subprocess_worker([sys.executable, "-c", code], jobs(["walk"], tmp_path)[0])
     assert not r.ok and "SIGKILL" in r.error and (tmp_path / "runs").read_text() == "xx"
+
+
+COMMIT_DRIVER = """
+import functools, json, sys
+from pathlib import Path
+from addon import batch
+out, n = Path(sys.argv[1]), int(sys.argv[2])
+jobs = [batch.Job(f"c{k}", f"/takes/c{k}.bvh", None, batch.Options(out_dir=str(out))) for k in range(4)]
+print("running", flush=True)
+try:
+    results = batch.run_jobs(jobs, functools.partial(batch.call_in, "tests.batch.fake_workers", "slow_commit"), n)
+except batch.Interrupted as stop:
+    results = stop.results
+print(json.dumps({r.name: "converted" if r.ok else "interrupted" for r in results}), flush=True)
+"""
+
+
+@pytest.mark.parametrize("n_jobs", [2, 1])
+def test_a_stop_while_a_take_puts_its_outputs_in_place_reports_it_converted(tmp_path, n_jobs):
+    """A CI run: Ctrl-C landed after a worker had renamed w00.blend into place but before its result was sent,
+    so the report said "interrupted" beside a finished file."""
+    proc = subprocess.Popen([sys.executable, "-c", COMMIT_DRIVER, str(tmp_path), str(n_jobs)], cwd=str(ROOT),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "running"
+        deadline = time.monotonic() + 30
+        committing = lambda: [p.stem for p in tmp_path.glob("*.log") if "commit" in p.read_text()]  # noqa: E731
+        while len(committing()) < n_jobs and time.monotonic() < deadline:
+            time.sleep(0.02)
+        inside = committing()
+        assert len(inside) == n_jobs, proc.stderr.read()
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    status = json.loads(stdout.strip().splitlines()[-1])
+    written = sorted(p.stem for p in tmp_path.glob("*.out"))
+    assert all(status[n] == "converted" for n in inside), (status, stderr)
+    assert sorted(n for n, s in status.items() if s == "converted") == written  # outputs and report agree
+    assert len(written) < 4  # the stop did stop the batch
