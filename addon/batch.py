@@ -520,9 +520,9 @@ def _run_processes(jobs: Sequence[Job], worker, n: int, initializer, initargs, f
             deadline = time.monotonic() + STOP_GRACE_S
             for proc in busy:
                 proc.join(max(0.0, deadline - time.monotonic()))
-            for conn, _ in list(busy.values()):  # a take finished as the stop came: it counts
+            for conn, _ in list(busy.values()):  # a take converted as the stop came counts; a failure now is the stop's
                 got = _recv(conn)
-                if got is not None:
+                if got is not None and got[1].ok:
                     finish(*got)
             raise
         finally:

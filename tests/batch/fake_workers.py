@@ -48,3 +48,13 @@ def slow_commit(job: Job) -> Result:
     _mark(job, "commit")
     time.sleep(1.0)
     return Result(job.name, job.path, None, True, frames=1)
+
+
+def fails_when_stopped(job: Job) -> Result:
+    """Turns the parent's stop into an error, as a C extension's import does ("initialization failed")."""
+    _mark(job, "start")
+    try:
+        time.sleep(60)
+    except SystemExit:
+        raise ImportError("initialization failed") from None
+    return Result(job.name, job.path, None, True, frames=1)

@@ -145,14 +145,14 @@ COMMIT_DRIVER = """
 import functools, json, sys
 from pathlib import Path
 from addon import batch
-out, n = Path(sys.argv[1]), int(sys.argv[2])
+out, n, worker = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 jobs = [batch.Job(f"c{k}", f"/takes/c{k}.bvh", None, batch.Options(out_dir=str(out))) for k in range(4)]
 print("running", flush=True)
 try:
-    results = batch.run_jobs(jobs, functools.partial(batch.call_in, "tests.batch.fake_workers", "slow_commit"), n)
+    results = batch.run_jobs(jobs, functools.partial(batch.call_in, "tests.batch.fake_workers", worker), n)
 except batch.Interrupted as stop:
     results = stop.results
-print(json.dumps({r.name: "converted" if r.ok else "interrupted" for r in results}), flush=True)
+print(json.dumps({r.name: r.status for r in results}), flush=True)
 """
 
 
@@ -160,8 +160,8 @@ print(json.dumps({r.name: "converted" if r.ok else "interrupted" for r in result
 def test_a_stop_while_a_take_puts_its_outputs_in_place_reports_it_converted(tmp_path, n_jobs):
     """A CI run: Ctrl-C landed after a worker had renamed w00.blend into place but before its result was sent,
     so the report said "interrupted" beside a finished file."""
-    proc = subprocess.Popen([sys.executable, "-c", COMMIT_DRIVER, str(tmp_path), str(n_jobs)], cwd=str(ROOT),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", COMMIT_DRIVER, str(tmp_path), str(n_jobs), "slow_commit"],
+                            cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "running"
         deadline = time.monotonic() + 30
@@ -180,3 +180,22 @@ def test_a_stop_while_a_take_puts_its_outputs_in_place_reports_it_converted(tmp_
     assert all(status[n] == "converted" for n in inside), (status, stderr)
     assert sorted(n for n, s in status.items() if s == "converted") == written  # outputs and report agree
     assert len(written) < 4  # the stop did stop the batch
+
+
+def test_a_take_that_fails_because_of_the_stop_is_reported_interrupted(tmp_path):
+    """The same CI job, once the parent read the results sent as it stopped: a worker still importing bpy turned
+    the stop into "ImportError: initialization failed", reported as the take having failed."""
+    proc = subprocess.Popen([sys.executable, "-c", COMMIT_DRIVER, str(tmp_path), "2", "fails_when_stopped"],
+                            cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "running"
+        deadline = time.monotonic() + 30
+        while len(list(tmp_path.glob("*.log"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    status = json.loads(stdout.strip().splitlines()[-1])
+    assert set(status.values()) == {"interrupted"}, (status, stderr)
