@@ -156,26 +156,32 @@ print(json.dumps({r.name: r.status for r in results}), flush=True)
 """
 
 
-@pytest.mark.parametrize("n_jobs", [2, 1])
-def test_a_stop_while_a_take_puts_its_outputs_in_place_reports_it_converted(tmp_path, n_jobs):
-    """A CI run: Ctrl-C landed after a worker had renamed w00.blend into place but before its result was sent,
-    so the report said "interrupted" beside a finished file."""
-    proc = subprocess.Popen([sys.executable, "-c", COMMIT_DRIVER, str(tmp_path), str(n_jobs), "slow_commit"],
+def _stop_when(tmp_path, n_jobs: int, worker: str, ready) -> tuple[dict, str, list]:
+    """Run COMMIT_DRIVER with ``worker``, Ctrl-C it once ``ready()`` (the workers' log names) lists ``n_jobs``
+    jobs; returns the statuses it reported, its stderr and what ``ready()`` listed when the signal went."""
+    proc = subprocess.Popen([sys.executable, "-c", COMMIT_DRIVER, str(tmp_path), str(n_jobs), worker],
                             cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "running"
         deadline = time.monotonic() + 30
-        committing = lambda: [p.stem for p in tmp_path.glob("*.log") if "commit" in p.read_text()]  # noqa: E731
-        while len(committing()) < n_jobs and time.monotonic() < deadline:
+        while len(ready()) < n_jobs and time.monotonic() < deadline:
             time.sleep(0.02)
-        inside = committing()
-        assert len(inside) == n_jobs, proc.stderr.read()
+        seen = ready()
+        assert len(seen) == n_jobs, proc.stderr.read()
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    status = json.loads(stdout.strip().splitlines()[-1])
+    return json.loads(stdout.strip().splitlines()[-1]), stderr, seen
+
+
+@pytest.mark.parametrize("n_jobs", [2, 1])
+def test_a_stop_while_a_take_puts_its_outputs_in_place_reports_it_converted(tmp_path, n_jobs):
+    """A CI run: Ctrl-C landed after a worker had renamed w00.blend into place but before its result was sent,
+    so the report said "interrupted" beside a finished file."""
+    status, stderr, inside = _stop_when(
+        tmp_path, n_jobs, "slow_commit", lambda: [p.stem for p in tmp_path.glob("*.log") if "commit" in p.read_text()])
     written = sorted(p.stem for p in tmp_path.glob("*.out"))
     assert all(status[n] == "converted" for n in inside), (status, stderr)
     assert sorted(n for n, s in status.items() if s == "converted") == written  # outputs and report agree
@@ -185,17 +191,5 @@ def test_a_stop_while_a_take_puts_its_outputs_in_place_reports_it_converted(tmp_
 def test_a_take_that_fails_because_of_the_stop_is_reported_interrupted(tmp_path):
     """The same CI job, once the parent read the results sent as it stopped: a worker still importing bpy turned
     the stop into "ImportError: initialization failed", reported as the take having failed."""
-    proc = subprocess.Popen([sys.executable, "-c", COMMIT_DRIVER, str(tmp_path), "2", "fails_when_stopped"],
-                            cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline().strip() == "running"
-        deadline = time.monotonic() + 30
-        while len(list(tmp_path.glob("*.log"))) < 2 and time.monotonic() < deadline:
-            time.sleep(0.02)
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    status = json.loads(stdout.strip().splitlines()[-1])
+    status, stderr, _ = _stop_when(tmp_path, 2, "fails_when_stopped", lambda: list(tmp_path.glob("*.log")))
     assert set(status.values()) == {"interrupted"}, (status, stderr)
