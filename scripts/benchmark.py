@@ -130,26 +130,36 @@ def bench_offline(model: Model) -> dict:
             "speedup_vs_loop": (n / t_pipe) / base}
 
 
-def bench_live(model: Model, n: int = 3000) -> dict:
-    """Per-sample step: streaming network + causal Kalman step + the root solve (as a live session runs
-    them), vs the network step + loop filter."""
+def _live_steps(model: Model, take: Take, n: int, pace_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """Per-sample times (s) of the live estimator step and of the root solve inside it, and the smoothing
+    strength; ``pace_s``: the pause before each step (a stream's samples arrive that far apart)."""
     from addon.core.grounding import RootStep
     from addon.live.estimator import NetworkEstimator
 
-    take = synthetic.walking_take(n / 60.0 + 1)
     sensors, valid = take.sensors()
     est = NetworkEstimator(model, "kalman")
     root = RootStep(take.offsets(), model.fps)
-    times = np.empty(n)
-    root_times = np.empty(n)
+    times, root_times = np.empty(n), np.empty(n)
     for t in range(n):
+        if pace_s:
+            time.sleep(pace_s)
         t0 = time.perf_counter()
         quats, ok = est.step(sensors[t], valid[t])
         t1 = time.perf_counter()
         root.step(quats, ok)
         t2 = time.perf_counter()
         times[t], root_times[t] = t2 - t0, t2 - t1
-    strength = est.strength
+    return times, root_times, est.strength
+
+
+def bench_live(model: Model, n: int = 3000, paced: int = 1200) -> dict:
+    """Per-sample step: streaming network + causal Kalman step + the root solve (as a live session runs
+    them), back to back and paced at the model's rate (``paced`` samples 1/fps apart, as a stream delivers
+    them: the step then starts with cold caches), vs the network step + loop filter."""
+    take = synthetic.walking_take(max(n, paced) / 60.0 + 1)
+    sensors, valid = take.sensors()
+    times, root_times, strength = _live_steps(model, take, n)
+    paced_times = _live_steps(model, take, paced, 1.0 / model.fps)[0] if paced else np.zeros(0)
     stream2 = model.stream()
     loop = ReferenceFilter(model.filter_params, 1.0 / model.fps, smoothing.strength_to_q_scale(strength))
     base = np.empty(min(n, 1000))
@@ -159,9 +169,14 @@ def bench_live(model: Model, n: int = 3000) -> dict:
         loop.step(rel.tolist())
         base[t] = time.perf_counter() - t0
     ms = times[100:] * 1e3
-    return {"step_p50_ms": float(np.percentile(ms, 50)), "step_p99_ms": float(np.percentile(ms, 99)),
-            "root_step_p99_ms": float(np.percentile(root_times[100:] * 1e3, 99)),
-            "baseline_loop_step_p99_ms": float(np.percentile(base[100:] * 1e3, 99)), "samples": n}
+    out = {"step_p50_ms": float(np.percentile(ms, 50)), "step_p99_ms": float(np.percentile(ms, 99)),
+           "root_step_p99_ms": float(np.percentile(root_times[100:] * 1e3, 99)),
+           "baseline_loop_step_p99_ms": float(np.percentile(base[100:] * 1e3, 99)), "samples": n}
+    if paced:
+        pm = paced_times[100:] * 1e3
+        out.update(paced_samples=paced, paced_step_p50_ms=float(np.percentile(pm, 50)),
+                   paced_step_p99_ms=float(np.percentile(pm, 99)))
+    return out
 
 
 def _fps(v: float) -> str:
@@ -174,6 +189,12 @@ def _ms(us: float) -> str:
 
 def _met(ok: bool, detail: str = "") -> str:
     return ("yes" if ok else "**no**") + (f" ({detail})" if detail else "")
+
+
+def retarget_bench_label(variant: str) -> str:
+    """The words of a live-session variant of :func:`scripts.bench.retarget_bench.bench_live_soak_rig`."""
+    return {"drain": "nothing written", "armature": "live armature",
+            "armature_and_rig": "live armature + Rigify rig"}.get(variant, variant)
 
 
 def markdown(out: dict) -> str:
@@ -211,6 +232,11 @@ def markdown(out: dict) -> str:
                      f"{lv['step_p50_ms']:.2f} / {lv['step_p99_ms']:.2f} ms",
                      f"network step + pure-Python filter p99 {lv['baseline_loop_step_p99_ms']:.2f} ms",
                      f"p99 ≤ {tg['step_p99_ms']:g} ms", _met(lv["step_p99_ms"] <= tg["step_p99_ms"])))
+        if "paced_step_p99_ms" in lv:
+            rows.append(("… the same step paced as a stream delivers it (one sample every 1/60 s: it starts with cold "
+                         "caches), p50 / p99",
+                         f"{lv['paced_step_p50_ms']:.2f} / {lv['paced_step_p99_ms']:.2f} ms", "",
+                         f"p99 ≤ {tg['step_p99_ms']:g} ms", _met(lv["paced_step_p99_ms"] <= tg["step_p99_ms"])))
     if (ld := section("live_decode")) is not None:
         proto = {"xbus": "Xbus", "line": "line protocol"}.get(ld.get("protocol"), ld.get("protocol"))
         rows.append((f"live frame from the wire: {proto} decode + assembly + calibration + network + filter, p50 / p99",
@@ -248,6 +274,14 @@ def markdown(out: dict) -> str:
                          f"p50 {la['eval_ms']['p50']:.1f} ms)",
                          f"plain 23-bone live armature {la['plain_ms']['p50']:.2f} / {la['plain_ms']['p99']:.2f} ms",
                          f"p99 ≤ {tg['step_p99_ms']:g} ms", _met(la["rig_ms"]["p99"] <= tg["step_p99_ms"])))
+        for soak, variants in rt.get("live_session", {}).items():
+            cells = "; ".join(f"{retarget_bench_label(v)}: step {r['step_p50_ms']:.2f} / {r['step_p99_ms']:.2f} ms, "
+                              f"tick {r['tick_ms_p50']:.1f} / {r['tick_ms_p99']:.1f} ms, {r['frames_lost']} lost"
+                              for v, r in variants.items())
+            rows.append((f"live session ({soak}, {variants['drain']['seconds']:g} s each) while the live timer writes: "
+                         "estimator step on the pipeline thread and the timer's tick (write + depsgraph evaluation) "
+                         "on the main thread, p50 / p99", cells, "", f"step p99 ≤ {tg['step_p99_ms']:g} ms",
+                         _met(max(r["step_p99_ms"] for r in variants.values()) <= tg["step_p99_ms"])))
     if (hf := section("hour_file")) is not None:
         from scripts.bench import hour_file_bench
 
@@ -355,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
 
         out = retarget_bench.bench_retarget(data_root(), seconds=60.0)
         out["live_apply"] = retarget_bench.bench_live_apply(n_frames=2000)
+        out["live_session"] = retarget_bench.bench_live_soak_rig(seconds=10.0 if args.quick else 20.0)
         return out
 
     section("retarget", retarget)

@@ -101,11 +101,14 @@ def bench_live_step(n_frames: int = 2000, protocol: str = "xbus", rate_hz: float
 
 
 def live_soak(ports: int = 5, rate_hz: float = 240.0, seconds: float = 60.0, protocol: str = "xbus",
-              model=None, mode: str = "kalman", baud: int = 921600) -> dict:
+              model=None, mode: str = "kalman", baud: int = 921600, tick=None) -> dict:
     """Stream ``seconds`` of a walk from ``ports`` simulated MTis (or one line-protocol port) into a LiveSession.
 
     frames_received counts recorded frames with every sensor valid; frames_lost = sent − received.
     step_p99_ms is the estimator's per-step p99; latency_ms_p50 the sample-read → result median.
+    ``tick(session)``: what the display-rate loop does on the main thread (default ``session.drain()``; the
+    Blender benchmark passes the live timer's real callback, which writes the pose to the armatures);
+    its p50/p99 are ``tick_ms_p50`` / ``tick_ms_p99``.
     """
     _path()
     import numpy as np
@@ -135,9 +138,13 @@ def live_soak(ports: int = 5, rate_hz: float = 240.0, seconds: float = 60.0, pro
     t0 = time.monotonic()
     sim.start()
     drained = 0
+    ticks = []
+    tick = tick or (lambda s: s.drain())
     while not sim.done:
         time.sleep(1 / 60)  # what Blender's timer does: take the newest pose at display rate
-        drained += session.drain() is not None
+        t1 = time.perf_counter()
+        drained += tick(session) is not None
+        ticks.append(time.perf_counter() - t1)
     time.sleep(0.5)
     wall = time.monotonic() - t0
     status = session.status()
@@ -156,6 +163,7 @@ def live_soak(ports: int = 5, rate_hz: float = 240.0, seconds: float = 60.0, pro
         "incomplete_frames": status.incomplete_frames, "results": status.results, "drained": drained,
         "step_p99_ms": _pct(steps, 99) * 1e3, "step_p50_ms": _pct(steps, 50) * 1e3,
         "latency_ms_p50": _pct(lat, 50) * 1e3, "latency_ms_p99": _pct(lat, 99) * 1e3,
+        "tick_ms_p50": _pct(ticks, 50) * 1e3, "tick_ms_p99": _pct(ticks, 99) * 1e3,
         "wall_s": wall, "estimator": est.kind, "note": note,
     }
 

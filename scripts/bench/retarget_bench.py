@@ -107,6 +107,70 @@ def bench_live_apply(n_frames: int = 2000, warmup: int = 50) -> dict:
             "eval_ms": _pcts(evals)}
 
 
+SOAKS = (("xbus", 5, 240.0), ("line", 1, 60.0))  # five MTis at their usual rate; one ESP32 + BNO08x port
+
+
+def bench_live_soak_rig(seconds: float = 20.0, soaks=SOAKS) -> dict:
+    """The live session's estimator step p99 while Blender's live timer drives a generated Rigify rig.
+
+    It starts from an empty file (the depsgraph evaluation a redraw does grows with the scene: ~0.07 ms
+    for the live armature alone, ~1.3 ms once a Rigify rig is in the file). For each
+    ``(protocol, ports, rate_hz)`` in ``soaks``, the simulator streams a walk into a real
+    :class:`~addon.live.session.LiveSession` three times; on the main thread, every 1/60 s: ``drain`` only
+    (no armature), the live timer :func:`addon.blender.live_ui.tick` writing the live armature, and the same
+    tick also driving the Rigify rig, each followed by the depsgraph evaluation a redraw does. The step runs on
+    the session's pipeline thread and the tick on the main thread; they share the GIL, so this measures how
+    much driving a rig costs the step → ``{soak: {variant: live_soak result}}``.
+    """
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import bpy
+    import addon_utils
+
+    import addon
+    from addon.blender import apply_rig, armature, live_ui
+    from addon.core import body
+    from scripts.bench import live_bench
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    if not hasattr(bpy.types.Scene, "sparsepose_live"):
+        addon.register()
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.object.armature_human_metarig_add()
+    bpy.ops.pose.rigify_generate()
+    rig = bpy.data.objects["rig"]
+    plain = armature.create("SparsePose_Live", body.default_offsets(), armature.ROLE_ESTIMATE, bpy.context.collection)
+    layer = bpy.context.view_layer
+    saved = dict(live_ui._state)
+
+    def drain(session):
+        return session.drain()
+
+    def timer(session):
+        live_ui._state["session"] = session
+        live_ui.tick()
+        layer.update()  # the evaluation the next redraw does, also on the main thread
+        return True
+
+    out: dict = {}
+    try:
+        for protocol, ports, rate in soaks:
+            key = f"{protocol} {ports} port{'s' if ports > 1 else ''} × {rate:g} Hz"
+            out[key] = {"drain": live_bench.live_soak(ports, rate, seconds, protocol, tick=drain)}
+            live_ui._state.update(target=plain.name, rig=None)
+            out[key]["armature"] = live_bench.live_soak(ports, rate, seconds, protocol, tick=timer)
+            live_ui._state["rig"] = apply_rig.LiveRig(rig, body.default_offsets())
+            try:
+                out[key]["armature_and_rig"] = live_bench.live_soak(ports, rate, seconds, protocol, tick=timer)
+            finally:
+                live_ui._state["rig"].stop()
+                live_ui._state["rig"] = None
+    finally:
+        live_ui._state.clear()
+        live_ui._state.update(saved)
+    return out
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -114,7 +178,15 @@ if __name__ == "__main__":
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--live-frames", type=int, default=2000)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--soak-seconds", type=float, default=0.0,
+                    help="also the live session's step p99 while the timer drives a Rigify rig (bench_live_soak_rig)")
     a = ap.parse_args()
+    if a.soak_seconds > 0:
+        print(json.dumps(bench_live_soak_rig(a.soak_seconds), indent=1))
+        sys.stdout.flush()
+        import os
+
+        os._exit(0)
     res = bench_retarget(seconds=a.seconds)
     res["live_apply"] = lv = bench_live_apply(a.live_frames)
     print(json.dumps(res, indent=1) if a.json else
