@@ -51,10 +51,10 @@ def with_sensors(take: Take, noise: sensors.NoiseModel | None, seed: int, accele
     return replace(take, sensor_quats=q, sensor_valid=valid, **acc)
 
 
-def held_out_estimates(folds, mode: str = "rts", root: str = "contacts", seed: int = 0, keep=None):
+def held_out_estimates(folds, mode: str = "rts", root: str = "contacts", seed: int = 0, keep=None, noisy: bool = True):
     """Each cross-validation fold model ``folds/fold_<group>.onnx`` (``train.py --cv``) on its own held-out group,
-    clean then noisy virtual sensors: yields ``(group, take, noisy, estimate)`` for the takes ``keep(take)``
-    accepts (research scripts; no test subject is read)."""
+    clean then (``noisy``) noisy virtual sensors: yields ``(group, take, noisy, estimate)`` for the takes
+    ``keep(take)`` accepts (research scripts; no test subject is read)."""
     from pathlib import Path
 
     from scripts.training import cv, dataset  # the trainer imports this module: not at its top
@@ -62,7 +62,7 @@ def held_out_estimates(folds, mode: str = "rts", root: str = "contacts", seed: i
     for g in cv.GROUPS:
         model = Model.load(Path(folds) / f"fold_{g}.onnx")
         takes = dataset.load_takes(dataset.split_files("validation", None, cv.fold_split(g)), log=lambda *a: None)
-        for k, noise in enumerate((None, sensors.NoiseModel())):
+        for k, noise in enumerate((None, sensors.NoiseModel()) if noisy else (None,)):
             for i, t in enumerate(takes):
                 if keep is None or keep(t):
                     yield g, t, bool(k), estimate(with_sensors(t, noise, seed + 17 * i + k), model, mode, root=root)
