@@ -177,17 +177,20 @@ def prepare_out_dir(out: str | Path) -> Path:
     return out
 
 
-def plan_jobs(inputs: Iterable[str | Path], options: Options, reference: str | Path | None = None) -> list[Job]:
+def plan_jobs(inputs: Iterable[str | Path], options: Options, reference: str | Path | None = None,
+              duplicates: list[tuple[Path, Path]] | None = None) -> list[Job]:
     """Jobs for every take under ``inputs`` (files, folders recursively), CSV takes paired with references.
 
     Files inside ``options.out_dir`` are skipped (an output folder inside an input folder is not re-read).
+    A file reached under two names (a link) is one take; ``duplicates`` receives ``(skipped, kept)`` names.
 
     Raises ``FileNotFoundError`` for a missing input and ``ValueError`` when ``reference`` is given
     but the inputs do not hold exactly one CSV take, or when no take is found.
     """
     inputs = [Path(p) for p in inputs]
     out_dir = Path(options.out_dir).resolve()
-    files = [f for f in collect_files(inputs) if out_dir not in f.resolve().parents]  # never our own outputs
+    files = [f for f in collect_files(inputs, duplicates=duplicates)
+             if out_dir not in f.resolve().parents]  # never our own outputs
     csvs = [f for f in files if f.suffix.lower() == ".csv"]
     refs: dict[Path, Path | None] = {}
     if reference is not None:

@@ -123,10 +123,13 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, batch.Options, list[batc
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out}: exists and is not a folder")
+    duplicates: list[tuple[Path, Path]] = []
     try:
-        jobs = batch.plan_jobs(args.inputs, batch.Options(out_dir=str(out)), args.reference)
+        jobs = batch.plan_jobs(args.inputs, batch.Options(out_dir=str(out)), args.reference, duplicates)
     except (FileNotFoundError, ValueError) as exc:
         parser.error(str(exc))
+    for skipped, kept in duplicates:  # never dropped without a word
+        print(f"convert.py: {skipped} is the same file as {kept}: converted once, as {kept.name}", file=sys.stderr)
     if args.rig and not (Path(args.rig).is_file() and Path(args.rig).suffix.lower() == ".blend"):
         parser.error(f"--rig {args.rig}: not a .blend file")
     if args.rig_object and not args.rig:

@@ -182,6 +182,24 @@ def test_crash_leftovers_and_hidden_files_are_not_takes(tmp_path):
     assert collect_files([tmp_path / "._walk.bvh"]) == [tmp_path / "._walk.bvh"]  # named explicitly: tried
 
 
+def test_a_file_reached_twice_is_one_take_and_the_batch_says_so(tmp_path, capsys):
+    """A link to a take (or the take named twice) is converted once, under the file's own name, and said."""
+    from addon.core.readers.discover import collect_files
+    from scripts import convert
+
+    takes = tmp_path / "takes"
+    takes.mkdir()
+    (takes / "walk.bvh").write_text("")
+    (takes / "a_link.bvh").symlink_to(takes / "walk.bvh")  # sorts first: the file's own name must still win
+    dups: list = []
+    assert collect_files([takes, takes / "walk.bvh"], duplicates=dups) == [takes / "walk.bvh"]
+    assert dups == [(takes / "a_link.bvh", takes / "walk.bvh")]
+    _, _, jobs = convert.parse([str(takes), "--out", str(tmp_path / "out")])
+    assert [j.name for j in jobs] == ["walk"]
+    assert f"{takes / 'a_link.bvh'} is the same file as {takes / 'walk.bvh'}: converted once, as walk.bvh" \
+        in capsys.readouterr().err
+
+
 def test_bvh_writer_round_trip_synthetic(tmp_path, synthetic_walk):
     """Default body: positions exact; orientations exact except the two shoulders (known body-model gap)."""
     take = synthetic_walk

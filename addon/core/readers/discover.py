@@ -9,8 +9,13 @@ FULL_BODY = (".bvh", ".amc", ".mvnx")
 TAKES = FULL_BODY + (".csv",)
 
 
-def collect_files(paths: list[Path], full_body_only: bool = False) -> list[Path]:
+def collect_files(paths: list[Path], full_body_only: bool = False,
+                  duplicates: list[tuple[Path, Path]] | None = None) -> list[Path]:
     """Every take file under ``paths`` (files as given, folders recursively), sorted, without duplicates.
+
+    A file reached twice (named twice, or through a link) is taken once, under its own name rather than a
+    link's (else the first in sorted order); ``duplicates`` (when given) receives ``(skipped name, name
+    kept)`` for each, so a caller can say so.
 
     In folders, hidden files and folders (a name starting with ``.``) are skipped: the temporary files
     of a run that was killed (``.walk.k2j3h4.tmp.bvh``, :func:`..writers.atomic.temp_name`), macOS
@@ -26,12 +31,21 @@ def collect_files(paths: list[Path], full_body_only: bool = False) -> list[Path]
             found.append(p)
         else:
             raise FileNotFoundError(f"{p}: no such file or folder")
-    seen, out = set(), []
+    seen: dict[Path, int] = {}  # resolved file → its place in ``out``
+    out: list[Path] = []
     for f in sorted(found):
         r = f.resolve()
         if r not in seen:
-            seen.add(r)
+            seen[r] = len(out)
             out.append(f)
+            continue
+        kept = out[seen[r]]
+        if f == kept:
+            continue
+        if kept.is_symlink() and not f.is_symlink():  # the file itself keeps its name, not a link to it
+            out[seen[r]], f, kept = f, kept, f
+        if duplicates is not None:
+            duplicates.append((f, kept))
     return out
 
 
