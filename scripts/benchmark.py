@@ -131,24 +131,15 @@ def bench_offline(model: Model) -> dict:
 
 
 def _live_steps(model: Model, take: Take, n: int, pace_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
-    """Per-sample times (s) of the live estimator step and of the root solve inside it, and the smoothing
-    strength; ``pace_s``: the pause before each step (a stream's samples arrive that far apart)."""
+    """Per-sample times (s) of the live step (with the root solve) and of the root solve inside it, and the
+    smoothing strength (:func:`scripts.bench.live_bench.live_step_times`)."""
     from addon.core.grounding import RootStep
     from addon.live.estimator import NetworkEstimator
+    from scripts.bench.live_bench import live_step_times
 
     sensors, valid = take.sensors()
     est = NetworkEstimator(model, "kalman")
-    root = RootStep(take.offsets(), model.fps)
-    times, root_times = np.empty(n), np.empty(n)
-    for t in range(n):
-        if pace_s:
-            time.sleep(pace_s)
-        t0 = time.perf_counter()
-        quats, ok = est.step(sensors[t], valid[t])
-        t1 = time.perf_counter()
-        root.step(quats, ok)
-        t2 = time.perf_counter()
-        times[t], root_times[t] = t2 - t0, t2 - t1
+    times, root_times = live_step_times(est, RootStep(take.offsets(), model.fps), sensors, valid, n, pace_s=pace_s)
     return times, root_times, est.strength
 
 

@@ -158,21 +158,10 @@ def bench_offline(model, default, frames: int = ONE_HOUR) -> dict:
             "pipeline_mode": "recording with accelerometers → network → Kalman + RTS → global poses"}
 
 
-def _steps(est, root, q, valid, acc, n: int) -> list[float]:
-    import numpy as np
-
-    times = np.empty(n)
-    for t in range(n):
-        t0 = time.perf_counter()
-        quats, ok = est.step(q[t], valid[t], acc[t]) if acc is not None else est.step(q[t], valid[t])
-        root.step(quats, ok)
-        times[t] = time.perf_counter() - t0
-    return times
-
-
-def bench_live(model, default, n: int = 3000) -> dict:
+def bench_live(model, default, n: int = 3000, paced: int = 600) -> dict:
     """The live step (streaming network + causal Kalman + root) with acceleration, the orientation-only
-    default's on the same samples, and the loop (network step with acceleration + pure-Python filter)."""
+    default's on the same samples, and the loop (network step with acceleration + pure-Python filter);
+    back to back, and both steps again on ``paced`` samples 1/60 s apart (as a stream delivers them)."""
     _path()
     import numpy as np
 
@@ -181,15 +170,20 @@ def bench_live(model, default, n: int = 3000) -> dict:
     from addon.core.filter import ReferenceFilter
     from addon.core.grounding import RootStep
     from addon.live.estimator import NetworkEstimator
+    from scripts.bench.live_bench import live_step_times
     from scripts.devkit import synthetic
 
-    take = synthetic.walking_take(n / 60.0 + 1)
+    take = synthetic.walking_take(max(n, paced) / 60.0 + 1)
     q, valid = take.sensors()
     acc = virtual_accelerometers(take)
     est = NetworkEstimator(model, "kalman")
     assert est.takes_acceleration
-    with_acc = _steps(est, RootStep(take.offsets(), model.fps), q, valid, acc, n)
-    plain = _steps(NetworkEstimator(default, "kalman"), RootStep(take.offsets(), default.fps), q, valid, None, n)
+
+    def steps(m, a, count: int, pace_s: float = 0.0):
+        return live_step_times(NetworkEstimator(m, "kalman"), RootStep(take.offsets(), m.fps), q, valid, count,
+                               acc=a, pace_s=pace_s)[0]
+
+    with_acc, plain = steps(model, acc, n), steps(default, None, n)
     stream = model.stream()
     loop = ReferenceFilter(model.filter_params, 1.0 / model.fps, smoothing.strength_to_q_scale(est.strength))
     base = np.empty(min(n, 1000))
@@ -202,9 +196,14 @@ def bench_live(model, default, n: int = 3000) -> dict:
     def pct(x, p):
         return float(np.percentile(np.asarray(x[100:]) * 1e3, p))
 
-    return {"samples": n, "step_p50_ms": pct(with_acc, 50), "step_p99_ms": pct(with_acc, 99),
-            "orientation_only_step_p50_ms": pct(plain, 50), "orientation_only_step_p99_ms": pct(plain, 99),
-            "baseline_loop_step_p50_ms": pct(base, 50), "baseline_loop_step_p99_ms": pct(base, 99)}
+    out = {"samples": n, "step_p50_ms": pct(with_acc, 50), "step_p99_ms": pct(with_acc, 99),
+           "orientation_only_step_p50_ms": pct(plain, 50), "orientation_only_step_p99_ms": pct(plain, 99),
+           "baseline_loop_step_p50_ms": pct(base, 50), "baseline_loop_step_p99_ms": pct(base, 99)}
+    if paced:
+        pa, pp = steps(model, acc, paced, 1.0 / model.fps), steps(default, None, paced, 1.0 / default.fps)
+        out.update(paced_samples=paced, paced_step_p50_ms=pct(pa, 50), paced_step_p99_ms=pct(pa, 99),
+                   paced_orientation_only_step_p50_ms=pct(pp, 50), paced_orientation_only_step_p99_ms=pct(pp, 99))
+    return out
 
 
 def bench_accel(model: str | Path | None = None, frames: int = ONE_HOUR, live_samples: int = 3000) -> dict:
@@ -245,7 +244,12 @@ def markdown_rows(ac: dict, targets: dict | None = None) -> list[tuple[str, str,
          f"orientation-only default {lv['orientation_only_step_p50_ms']:.2f} / {lv['orientation_only_step_p99_ms']:.2f} ms; "
          f"network step + pure-Python filter {lv['baseline_loop_step_p50_ms']:.2f} / {lv['baseline_loop_step_p99_ms']:.2f} ms",
          f"p99 ≤ {tg['step_p99_ms']:g} ms", met(lv["step_p99_ms"] <= tg["step_p99_ms"])),
-    ]
+    ] + ([
+        ("… the same step paced as a stream delivers it (one sample every 1/60 s: cold caches), p50 / p99",
+         f"{lv['paced_step_p50_ms']:.2f} / {lv['paced_step_p99_ms']:.2f} ms",
+         f"orientation-only default {lv['paced_orientation_only_step_p50_ms']:.2f} / "
+         f"{lv['paced_orientation_only_step_p99_ms']:.2f} ms", f"p99 ≤ {tg['step_p99_ms']:g} ms",
+         met(lv["paced_step_p99_ms"] <= tg["step_p99_ms"]))] if "paced_step_p99_ms" in lv else [])
 
 
 def main(argv: list[str] | None = None) -> int:

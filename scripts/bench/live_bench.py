@@ -37,6 +37,25 @@ def _walk(seconds: float, rate: float):
     return synthetic.walking_take(seconds=seconds, fps=rate).sensors()[0]
 
 
+def live_step_times(est, root, q, valid, n: int, acc=None, pace_s: float = 0.0):
+    """Per-sample times (s) of the live estimator step with its root solve, and of the root solve alone,
+    over samples ``q [n, 5, 4]``, ``valid``, ``acc`` (None: the orientation-only step); ``pace_s``: the pause
+    before each sample (a stream's samples arrive that far apart, so each step starts with cold caches)."""
+    import numpy as np
+
+    times, root_times = np.empty(n), np.empty(n)
+    for t in range(n):
+        if pace_s:
+            time.sleep(pace_s)
+        t0 = time.perf_counter()
+        quats, ok = est.step(q[t], valid[t], acc[t]) if acc is not None else est.step(q[t], valid[t])
+        t1 = time.perf_counter()
+        root.step(quats, ok)
+        t2 = time.perf_counter()
+        times[t], root_times[t] = t2 - t0, t2 - t1
+    return times, root_times
+
+
 def bench_live_step(n_frames: int = 2000, protocol: str = "xbus", rate_hz: float = 60.0, model=None,
                     mode: str = "kalman") -> dict:
     """Per-frame cost on the pipeline's path: wire bytes → decode → frame → calibration → network + filter.
