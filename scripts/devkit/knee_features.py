@@ -4,12 +4,15 @@ noise); per frame and knee it records candidate features and the measured knee e
 feature's pooled correlation and leave-one-group-out linear predictors (log-linear and linear).
 
     .venv/bin/python scripts/train.py --cv --cv-only --cv-dir /tmp/cv          # the fold models
-    .venv/bin/python -m scripts.devkit.knee_features --folds /tmp/cv [--npz /tmp/kf.npz]
+    .venv/bin/python -m scripts.devkit.knee_features --folds /tmp/cv [--npz /tmp/kf.npz] [--test]
 
 Features: ``lraw`` log of the variance head's knee sigma; ``flex`` knee flexion and ``hip`` the upper leg's
 angle from the pelvis (rad); ``w_ll`` / ``w_ul`` lower / upper leg angular speed; ``inst`` the network knee's
 distance from its own 0.2 s moving mean; ``dis`` the network knee's distance from the RTS-smoothed knee; ``_s``
-and the speeds averaged over 0.5 s. No test subject is read.
+and the speeds averaged over 0.5 s. No test subject is read, unless ``--test``: then the shipped model on the
+test subjects (clean and noisy) gives the same pooled correlations, beside those of the shipped predictor
+(``pred``), and of sums of features z-scored with the folds' means and deviations (:data:`COMBINATIONS`, each
+feature's sign the folds' own: nothing is fitted to the test subjects).
 """
 from __future__ import annotations
 
@@ -30,6 +33,9 @@ from scripts.devkit.evaluation import with_sensors  # noqa: E402
 from scripts.training import cv, dataset  # noqa: E402
 
 UL, LL = list(kc.UPPER_LEGS), list(body.KNEES)
+#: Equal-weight sums of z-scored features (``--test``): the two pose angles, and every feature whose pooled
+#: correlation on the folds is above +0.1 except the ones that are the same signal smoothed or in other axes.
+COMBINATIONS = {"flex+hip": ("flex", "hip"), "flex+hip+w_ll+w_ul+inst": ("flex", "hip", "w_ll", "w_ul", "inst")}
 
 
 def mmean(x: np.ndarray, w: int) -> np.ndarray:
@@ -111,15 +117,53 @@ def report(d: dict[str, np.ndarray]) -> None:
                   f"(per group {per})")
 
 
+def test_rows(noisy: bool) -> dict[str, np.ndarray]:
+    """The features, the measured error and the shipped prediction of the shipped model on the test subjects."""
+    ship = Model.load()
+    rows: dict[str, list] = {}
+    for i, t in enumerate(dataset.load_takes(dataset.split_files("test"), log=lambda *a: None)):
+        e = pipeline.estimate(with_sensors(t, sensors.NoiseModel() if noisy else None, i), ship, "rts", root="reference")
+        f = features(e)
+        f["err"], f["pred"] = e.knee_error, e.knee_error_predicted
+        for k, v in f.items():
+            rows.setdefault(k, []).append(np.asarray(v, float))
+    return {k: np.concatenate(v) for k, v in rows.items()}
+
+
+def zsum(d: dict[str, np.ndarray], names: tuple[str, ...], ref: dict[str, np.ndarray]) -> np.ndarray:
+    """Σ of ``d``'s features z-scored with ``ref``'s mean and deviation, each signed as its correlation in ``ref``."""
+    out = 0.0
+    for k in names:
+        r = ref[k].ravel()
+        out = out + np.sign(_corr(r, ref["err"].ravel())) * (d[k].ravel() - r.mean()) / r.std()
+    return out
+
+
+def report_test(d: dict[str, np.ndarray]) -> None:
+    names = [k for k in d if k not in ("err", "group")]
+    for noisy in (False, True):
+        t = test_rows(noisy)
+        err = t["err"].ravel()
+        cols = ["pred"] + names
+        print(f"test subjects, {'noisy' if noisy else 'clean'}, pooled correlation:",
+              ", ".join(f"{k} {_corr(t[k].ravel(), err):+.2f}" for k in cols))
+        for label, combo in COMBINATIONS.items():
+            print(f"  {label}: folds {_corr(zsum(d, combo, d), d['err'].ravel()):+.2f}, "
+                  f"test {_corr(zsum(t, combo, d), err):+.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--folds", type=Path, required=True)
     ap.add_argument("--npz", type=Path, help="also keep the rows here")
+    ap.add_argument("--test", action="store_true", help="also the test subjects with the shipped model (see above)")
     a = ap.parse_args(argv)
     d = collect(a.folds)
     if a.npz:
         np.savez(a.npz, **d)
     report(d)
+    if a.test:
+        report_test(d)
     return 0
 
 
