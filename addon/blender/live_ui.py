@@ -40,8 +40,10 @@ PROTOCOL_ITEMS = (
 
 #: The running session and what the timer writes to (module state: a session is not a Blender datum);
 #: ``rig``: the character rig driven beside the live armature (:class:`.apply_rig.LiveRig`), or None.
-#: ``plain``: the live armature's per-frame constants (:func:`plain_pose`).
-_state: dict = {"session": None, "target": "", "journal": None, "note": "", "rig": None, "plain": None}
+#: ``plain``: the live armature's per-frame constants (:func:`plain_pose`); ``knee``: the newest predicted knee
+#: error ``[2]`` (m) or None (:func:`knee_row`).
+_state: dict = {"session": None, "target": "", "journal": None, "note": "", "rig": None, "plain": None,
+                "knee": None}
 
 
 # ----------------------------------------------------------------------------- properties
@@ -175,6 +177,8 @@ def tick():
         return None
     try:
         r = s.drain()
+        if r is not None:
+            _state["knee"] = r.knee_predicted
         obj = bpy.data.objects.get(_state["target"])
         if r is not None and obj is not None and armature.is_sparsepose_armature(obj):
             apply_pose(obj, r.quats, r.root_m, r.contacts)
@@ -339,7 +343,7 @@ def connect(context, opener=None):
 def disconnect() -> None:
     """Stop the session's threads and the timer (a running recording's journal stays on disk)."""
     sess = _state["session"]
-    _state["session"] = None
+    _state.update(session=None, knee=None)
     _stop_timer()
     stop_rig()
     if sess is not None:
@@ -672,6 +676,7 @@ class SPARSEPOSE_PT_live(bpy.types.Panel):
             row.operator(SPARSEPOSE_OT_live_record.bl_idname, icon="REC")
         lat = "–" if st.latency_ms is None else f"{st.latency_ms:.0f} ms"
         layout.label(text=f"{st.frames_per_s:.0f} frames/s, latency {lat}, {st.estimator}")
+        knee_row(layout, context.scene, _state.get("knee"), getattr(sess.estimator, "knee_note", None))
         for p in st.ports:
             box = layout.box()
             icon = {"streaming": "CHECKMARK", "disconnected": "ERROR", "no-data": "QUESTION"}.get(p.state, "TIME")
@@ -684,6 +689,24 @@ class SPARSEPOSE_PT_live(bpy.types.Panel):
         for text in (_state["note"], st.note):
             if text:
                 layout.label(text=text[:120], icon="INFO")
+
+
+def knee_row(layout, scene, knee: np.ndarray | None, note: str | None) -> bool:
+    """The live panel's predicted knee error row (red above the scene's *Check Above* threshold, the one the
+    offline markers use); returns whether it warns. Without a prediction, the reason."""
+    from . import markers
+
+    if knee is None:
+        if note:
+            layout.label(text=f"Predicted knee error: {note}"[:120], icon="INFO")
+        return False
+    threshold = float(getattr(scene, "sparsepose_check_threshold", markers.default_threshold()))
+    warn = bool(np.max(knee) > threshold)
+    row = layout.row()
+    row.alert = warn
+    row.label(text=f"Predicted knee error: left {knee[0] * 100:.0f} cm, right {knee[1] * 100:.0f} cm"
+                   + (f" (above {threshold * 100:.0f} cm: check)" if warn else ""), icon="ERROR" if warn else "NONE")
+    return warn
 
 
 CLASSES = (
@@ -709,4 +732,4 @@ def unregister() -> None:
     for cls in reversed(CLASSES):
         if getattr(cls, "is_registered", False):
             bpy.utils.unregister_class(cls)
-    _state.update(session=None, target="", journal=None, note="", rig=None, plain=None)
+    _state.update(session=None, target="", journal=None, note="", rig=None, plain=None, knee=None)

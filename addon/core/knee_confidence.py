@@ -1,8 +1,17 @@
 """Predicted knee error: how far each estimated knee probably is from the true one, per frame (m).
 
 Where no full-body reference exists (a real four-sensor recording), this is the animator's only
-guide to which frames to check. It comes from the network's own variance head, propagated through
-the leg's forward kinematics, and a calibration measured on held-out subjects:
+guide to which frames to check. A per-frame *raw* signal goes through a calibration measured on
+held-out subjects. The calibration file says which signal (its ``basis``):
+
+* ``pose`` (the shipped one): how bent the estimated legs are. :func:`pose_raw` is
+  ``softplus(Σ (x − mean) / sd)`` over each leg's knee flexion and hip angle (the network's own
+  pelvis-relative output, rad), with the fold statistics stored in the calibration: the hip and
+  knee share one measured pitch (the lower leg's), so the more they bend the more the split between
+  them can be wrong. On the cross-validation folds it ranks frames better than the variance head
+  (pooled correlation +0.23 against +0.07, ``scripts/devkit/knee_features.py``); it needs no
+  variance, so the live step computes it too (:class:`KneeStep`).
+* ``variance``: the network's own variance head, propagated through the leg's forward kinematics:
 
 1. **Propagation.** The knee (the lower leg's origin) is the hip plus the upper leg's rotation
    applied to the thigh vector ``o`` (the lower leg's T-pose offset). A small rotation error ``r``
@@ -19,9 +28,9 @@ the leg's forward kinematics, and a calibration measured on held-out subjects:
    the prediction there grows with the time to the nearest valid frame (since the last valid one for a
    causal mode), ``√(edge² + (gap_rate · t)²)``, capped at ``gap_cap_m``, never below the edge's value.
 
-A model without a variance head (``paper``) cannot predict: :meth:`KneeConfidence.predict` returns
-None and :attr:`KneeConfidence.note` says why (never silent zeros). A calibration file written for
-another model file (its SHA-256 differs) is not used either.
+A model without a calibration beside it (``paper``: and it has no variance head either) cannot predict:
+:meth:`KneeConfidence.predict` returns None and :attr:`KneeConfidence.note` says why (never silent
+zeros). A calibration file written for another model file (its SHA-256 differs) is not used either.
 """
 from __future__ import annotations
 
@@ -33,11 +42,16 @@ from pathlib import Path
 import numpy as np
 
 from . import body, modes
+from . import rotations as rot
 
 #: The calibration file beside a model: ``default.onnx`` → ``default.knee.json``.
 CALIBRATION_SUFFIX = ".knee.json"
 FORMAT = "sparsepose-knee-calibration-1"
 UPPER_LEGS = (body.INDEX["LeftUpperLeg"], body.INDEX["RightUpperLeg"])
+#: The raw signals a calibration can be measured on (its ``basis``; see the module docstring).
+BASES = ("pose", "variance")
+#: The pose basis's angles (:func:`pose_angles`).
+POSE_ANGLES = ("flex", "hip")
 
 
 def calibration_path(model_path: str | Path) -> Path:
@@ -71,6 +85,8 @@ class Calibration:
     """The measured calibration of one model file (see the module docstring).
 
     modes: per smoothing mode name; a mode without its own row uses ``fallback_mode``'s.
+    basis: the raw signal (:data:`BASES`); ``pose_stats``: for the pose basis, ``{angle: [mean, sd]}`` (rad)
+        of :data:`POSE_ANGLES` over the folds' frames.
     gap_rate_m_s, gap_cap_m: the growth of the error inside a sensor gap.
     threshold_m: the default "check this frame" threshold (the 90th percentile of the predicted
         error on the cross-validation folds).
@@ -85,6 +101,21 @@ class Calibration:
     model_sha256: str = ""
     fallback_mode: str = "rts"
     cv: dict = field(default_factory=dict)
+    basis: str = "variance"
+    pose_stats: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.basis not in BASES:
+            raise ValueError(f"knee-error calibration basis must be one of {', '.join(BASES)}, got {self.basis!r}")
+        if self.basis == "pose" and set(self.pose_stats) != set(POSE_ANGLES):
+            raise ValueError(f"a pose-basis knee-error calibration needs pose_stats for {', '.join(POSE_ANGLES)}")
+
+    def raw(self, network, offsets_m: np.ndarray) -> np.ndarray | None:
+        """``[F, 2]`` the raw signal of a :class:`.network.NetworkOutput` for this calibration, or None (no variance)."""
+        if self.basis == "pose":
+            return pose_raw(network.rel_quats, self.pose_stats)
+        var = network.variance_of(UPPER_LEGS)  # the two upper legs only: a take's full variance is ~120 MB an hour
+        return None if var is None else raw_knee_sigma(var, offsets_m)
 
     def for_mode(self, mode: str) -> ModeCalibration:
         return self.modes.get(mode) or self.modes[self.fallback_mode]
@@ -101,7 +132,9 @@ class Calibration:
         return cls(modes={k: ModeCalibration(**v) for k, v in d["modes"].items()},
                    gap_rate_m_s=float(d["gap_rate_m_s"]), gap_cap_m=float(d["gap_cap_m"]),
                    threshold_m=float(d["threshold_m"]), model_sha256=str(d.get("model_sha256", "")),
-                   fallback_mode=str(d.get("fallback_mode", "rts")), cv=dict(d.get("cv", {})))
+                   fallback_mode=str(d.get("fallback_mode", "rts")), cv=dict(d.get("cv", {})),
+                   basis=str(d.get("basis", "variance")),
+                   pose_stats={k: [float(x) for x in v] for k, v in d.get("pose_stats", {}).items()})
 
     def write(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
@@ -113,14 +146,13 @@ _CACHE: dict[tuple[str, float], tuple[Calibration | None, str | None]] = {}
 def load_calibration(model_path: str | Path, has_variance: bool = True) -> tuple[Calibration | None, str | None]:
     """``(calibration, None)`` for the model file at ``model_path``, or ``(None, why not)``."""
     model_path = Path(model_path)
-    if not has_variance:
-        return None, (f"model '{model_path.stem}' has no variance head: the knee error cannot be predicted "
-                      f"(use the default model)")
     path = calibration_path(model_path)
     try:
         key = (str(path.resolve()), path.stat().st_mtime)
     except OSError:
-        return None, f"no knee-error calibration {path.name} beside the model: the knee error cannot be predicted"
+        why = "" if has_variance else f" (model '{model_path.stem}' has no variance head either)"
+        return None, (f"no knee-error calibration {path.name} beside the model{why}: the knee error cannot be "
+                      f"predicted (use the default model)")
     if key not in _CACHE:
         try:
             cal = Calibration.from_dict(json.loads(path.read_text()))
@@ -132,7 +164,11 @@ def load_calibration(model_path: str | Path, has_variance: bool = True) -> tuple
                                      f"(re-run scripts/devkit/knee_calibration.py): the knee error cannot be predicted")
             else:
                 _CACHE[key] = (cal, None)
-    return _CACHE[key]
+    cal, note = _CACHE[key]
+    if cal is not None and cal.basis == "variance" and not has_variance:
+        return None, (f"model '{model_path.stem}' has no variance head and its calibration {path.name} needs one: "
+                      f"the knee error cannot be predicted")
+    return cal, note
 
 
 def raw_knee_sigma(variance: np.ndarray, offsets_m: np.ndarray) -> np.ndarray:
@@ -144,6 +180,27 @@ def raw_knee_sigma(variance: np.ndarray, offsets_m: np.ndarray) -> np.ndarray:
     o = np.asarray(offsets_m, dtype=float)[body.KNEES]  # [2, 3]: each thigh vector (the lower leg's offset)
     lever = (o * o).sum(-1, keepdims=True) - o * o  # |o|² − oᵢ²: how much an error about axis i moves the knee
     return np.sqrt((var * lever[None]).sum(-1))
+
+
+def pose_angles(rel_quats: np.ndarray) -> dict[str, np.ndarray]:
+    """``{"flex": [..., 2], "hip": [..., 2]}`` (rad, left and right): each knee's flexion (the angle between
+    the upper and the lower leg) and hip angle (the upper leg's rotation from the pelvis), from pelvis-relative
+    orientations ``rel_quats [..., 23, 4]``."""
+    q = np.asarray(rel_quats, dtype=float)
+    upper, lower = q[..., list(UPPER_LEGS), :], q[..., list(body.KNEES), :]
+    return {"flex": rot.angle_between(upper, lower), "hip": rot.angle_between(upper, rot.identity(upper.shape[:-1]))}
+
+
+def pose_raw(rel_quats: np.ndarray, stats: dict) -> np.ndarray:
+    """``[..., 2]`` the pose basis's raw signal: ``softplus(Σ (angle − mean) / sd)`` over :data:`POSE_ANGLES`
+    (:func:`pose_angles`), ``stats = {angle: [mean, sd]}`` (the calibration's)."""
+    return pose_raw_from_angles(pose_angles(rel_quats), stats)
+
+
+def pose_raw_from_angles(angles: dict[str, np.ndarray], stats: dict) -> np.ndarray:
+    """:func:`pose_raw` from :func:`pose_angles`' result."""
+    z = sum((angles[k] - stats[k][0]) / stats[k][1] for k in POSE_ANGLES)
+    return np.logaddexp(0.0, z)  # softplus: positive, and only linear in the far bends (an exp would explode there)
 
 
 def gap_seconds(valid: np.ndarray, fps: float, causal: bool) -> np.ndarray:
@@ -227,8 +284,50 @@ def for_network(network, offsets_m: np.ndarray, fps: float, model_path: str | Pa
     cal, note = load_calibration(model_path, has_var)
     raw = None
     if cal is not None:
-        var = network.variance_of(UPPER_LEGS)  # the two upper legs only: a take's full variance is ~120 MB an hour
-        raw = None if var is None else raw_knee_sigma(var, offsets_m)
+        raw = cal.raw(network, offsets_m)
         if raw is None:
             note = "the network gave no variance: the knee error cannot be predicted"
     return KneeConfidence(raw=raw, valid=np.asarray(network.valid, bool), fps=float(fps), calibration=cal, note=note)
+
+
+class KneeStep:
+    """The predicted knee error one sample at a time (live): :meth:`KneeConfidence.predict`'s curve and causal
+    gap rule for one smoothing mode, from the network's output of each sample (a pose-basis calibration only:
+    the live stream computes no variance). Before the first valid sample it gives the gap cap."""
+
+    def __init__(self, calibration: Calibration, mode: str, fps: float) -> None:
+        if calibration.basis != "pose":
+            raise ValueError("the live knee-error step needs a pose-basis calibration")
+        self._cal = calibration
+        self._curve = calibration.for_mode(mode)
+        self._dt = 1.0 / float(fps)
+        self._last: np.ndarray | None = None
+        self._gap_s = 0.0
+        self.threshold_m = calibration.threshold_m
+
+    @classmethod
+    def for_model(cls, model, mode: str) -> tuple["KneeStep | None", str | None]:
+        """``(step, None)`` for a loaded :class:`.network.Model`, or ``(None, why not)`` (also for a model
+        object without a file, whose calibration cannot be found)."""
+        if getattr(model, "path", None) is None:
+            return None, "the model has no file beside which a knee-error calibration could be: not predicted"
+        cal, note = load_calibration(model.path, bool(getattr(model, "has_variance", False)))
+        if cal is None:
+            return None, note
+        if cal.basis != "pose":
+            return None, f"the knee-error calibration of '{Path(model.path).stem}' needs the variance: not predicted live"
+        return cls(cal, mode, model.fps), None
+
+    def step(self, rel_quats: np.ndarray, ok: bool) -> np.ndarray:
+        """``[2]`` predicted knee error (m, left and right) for one sample's ``rel_quats [23, 4]``; ``ok`` False
+        (a sensor missing) grows it from the last valid sample's, as offline."""
+        if ok:
+            self._last = self._curve.apply(pose_raw(rel_quats, self._cal.pose_stats))
+            self._gap_s = 0.0
+            return self._last
+        cap = max(self._cal.gap_cap_m, 0.0)
+        if self._last is None:
+            return np.full(2, cap)
+        self._gap_s += self._dt
+        grown = np.minimum(np.sqrt(self._last ** 2 + (self._cal.gap_rate_m_s * self._gap_s) ** 2), cap)
+        return np.maximum(grown, self._last)

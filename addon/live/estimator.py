@@ -131,6 +131,13 @@ class NetworkEstimator:
         self.takes_acceleration = bool(getattr(model, "takes_acceleration", False))
         self._smooth = smoothing.make_stream(mode, self.strength, self.fps, model.filter_params)
         self._pelvis = rot.identity()
+        from ..core.knee_confidence import KneeStep
+
+        #: the predicted knee error of the newest sample ``[2]`` (m) and the threshold to warn above, or None
+        #: with ``knee_note`` saying why (:class:`..core.knee_confidence.KneeStep`: the offline curve, causal)
+        self._knee, self.knee_note = KneeStep.for_model(model, mode)
+        self.knee_threshold_m = None if self._knee is None else self._knee.threshold_m
+        self.knee_predicted: np.ndarray | None = None
 
     def step(self, sensor_quats: np.ndarray, valid: np.ndarray, acc: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
         """One sample; ``acc [5, 3]`` (m/s², NaN missing) is read by an acceleration model only."""
@@ -138,6 +145,8 @@ class NetworkEstimator:
             rel, var, ok = self._net.step(sensor_quats, valid, acc)
         else:  # the orientation-only stream's contract, unchanged
             rel, var, ok = self._net.step(sensor_quats, valid)
+        if self._knee is not None:  # from the network's own output, as offline
+            self.knee_predicted = self._knee.step(rel, ok)
         rel = self._smooth(rel, var, ok)
         if valid[0]:
             self._pelvis = sensor_quats[0]

@@ -40,6 +40,8 @@ class LiveResult:
     ok: False when a sensor was missing and the filter predicted. latency_s: newest sample read → result.
     index: running count of results. root_m ``[3]``: the pelvis position (the session's root mode,
     floor at z = 0); contacts ``[2]``: left/right foot contact probability (:mod:`..core.grounding`).
+    knee_predicted ``[2]``: the predicted knee error (m, left/right) of this sample, or None (the estimator's
+    ``knee_note`` says why; :class:`..core.knee_confidence.KneeStep`).
     """
 
     time_s: float
@@ -51,6 +53,7 @@ class LiveResult:
     index: int
     root_m: np.ndarray | None = None
     contacts: np.ndarray | None = None
+    knee_predicted: np.ndarray | None = None
 
 
 @dataclass
@@ -455,7 +458,9 @@ class LiveSession:
                     if np.isfinite(h):
                         self._port_latency[i].append(now - h)
             self._results_n += 1
-            res = LiveResult(float(t), quats, sq, sv, ok, lat, self._results_n, root_m, contacts)
+            knee = getattr(self.estimator, "knee_predicted", None)
+            res = LiveResult(float(t), quats, sq, sv, ok, lat, self._results_n, root_m, contacts,
+                             None if knee is None else np.array(knee))
             with self._lock:
                 self._results.append(res)
 

@@ -2,11 +2,13 @@
 cross-validation on the training subjects, and write it beside the shipped model (dev-only).
 
     .venv/bin/python scripts/train.py --cv --cv-dir /tmp/cv      # the fold models (and the shipped model)
-    .venv/bin/python -m scripts.devkit.knee_calibration --folds /tmp/cv [--write]
+    .venv/bin/python -m scripts.devkit.knee_calibration --folds /tmp/cv [--basis pose|variance] [--write]
 
 Each fold model (trained without one group of CMU 1, 2, 3, 5, DeepMimic) scores its held-out
-group with the realistic sensor-noise model: the raw knee sigma (the variance head through the
-leg's kinematics) and the measured knee error per frame and mode. A second noise realisation with
+group with the realistic sensor-noise model: the raw signal of the chosen basis
+(``addon/core/knee_confidence.py``: ``pose``, the default, from each leg's knee flexion and hip angle
+z-scored with these frames' own statistics; ``variance``, the variance head through the leg's
+kinematics) and the measured knee error per frame and mode. A second noise realisation with
 sensor dropouts measures how the error grows inside a gap. Per mode the curve
 ``scale · √(raw^(2b) + floor²)`` is chosen (b, floor by pooled correlation; scale so that the mean
 predicted equals the mean measured), and checked fold by fold with a curve fit on the other folds.
@@ -36,7 +38,7 @@ FLOORS = (0.0, 0.25, 0.5, 1.0, 2.0)
 
 
 def collect(folds_dir: Path, seed: int = 0, log=print) -> dict:
-    """``{group: {"raw": [N,2], "valid": [N], "gap": {causal: [N]}, mode: [N,2], "drop_*": ...}}``."""
+    """``{group: {"var_raw": [N,2], "flex"/"hip": [N,2], "valid": [N], "gap_*": [N], mode: [N,2], "drop_*": ...}}``."""
     from scripts.training import dataset
 
     out = {}
@@ -51,8 +53,9 @@ def collect(folds_dir: Path, seed: int = 0, log=print) -> dict:
             for tag, noise in (("", NOISE), ("drop_", DROPOUT)):
                 q, valid = sensors.virtual_sensors(t, noise, seed=seed + 7919 * i + (1 if tag else 0))
                 base = pipeline.estimate(replace(t, sensor_quats=q, sensor_valid=valid), model, mode="none", strength=0.0)
-                raw = kc.raw_knee_sigma(base.network.variance, base.offsets_m)
-                rows.setdefault(tag + "raw", []).append(raw)
+                rows.setdefault(tag + "var_raw", []).append(kc.raw_knee_sigma(base.network.variance, base.offsets_m))
+                for k, a in kc.pose_angles(base.network.rel_quats).items():
+                    rows.setdefault(tag + k, []).append(a)
                 rows.setdefault(tag + "valid", []).append(base.network.valid)
                 rows.setdefault(tag + "gap_causal", []).append(kc.gap_seconds(base.network.valid, base.fps, True))
                 rows.setdefault(tag + "gap_offline", []).append(kc.gap_seconds(base.network.valid, base.fps, False))
@@ -61,7 +64,7 @@ def collect(folds_dir: Path, seed: int = 0, log=print) -> dict:
                     e = base if m.name == "none" else pipeline.resmooth(base, m.name)
                     rows.setdefault(tag + m.name, []).append(e.knee_error)
         out[g] = {k: np.concatenate(v) for k, v in rows.items()}
-        log(f"{g}: {len(takes)} takes, {out[g]['raw'].shape[0]} frames")
+        log(f"{g}: {len(takes)} takes, {out[g]['var_raw'].shape[0]} frames")
     return out
 
 
@@ -107,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cache", type=Path, default=None, help="reuse/write the collected arrays here (.npz)")
     p.add_argument("--write", action="store_true", help="write the calibration beside the shipped model")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    p.add_argument("--basis", choices=kc.BASES, default="pose", help="the raw signal (knee_confidence.BASES)")
     args = p.parse_args(argv)
     if args.cache and args.cache.exists():
         z = np.load(args.cache)
@@ -119,6 +123,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.cache:
             np.savez_compressed(args.cache, **{f"{g}/{k}": v for g, d in data.items() for k, v in d.items()})
     groups = list(data)
+    stats: dict = {}
+    if args.basis == "pose":  # the folds' own statistics (clean realisation, valid frames), then softplus(Σ z)
+        stats = {k: [float(a.mean()), float(a.std())] for k in kc.POSE_ANGLES
+                 for a in [np.concatenate([data[g][k][data[g]["valid"]] for g in groups])]}
+    for g in groups:
+        for tag in ("", "drop_"):
+            d = data[g]
+            d[tag + "raw"] = (kc.pose_raw_from_angles({k: d[tag + k] for k in kc.POSE_ANGLES}, stats)
+                              if args.basis == "pose" else d[tag + "var_raw"])
     mode_names = [m.name for m in modes.available(True)]
     cal_modes, cv = {}, {}
     for m in mode_names:
@@ -155,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     threshold = float(np.percentile(rts_pred, 90))
     cal = kc.Calibration(modes=cal_modes, gap_rate_m_s=float(max(rates)), gap_cap_m=float(max(caps)),
                          threshold_m=round(threshold, 3), model_sha256=kc.file_sha256(args.model),
+                         basis=args.basis, pose_stats=stats,
                          cv={"protocol": "leave-one-subject-out over CMU 1, 2, 3, 5, DeepMimic (fold models "
                                          "trained without the held-out group; realistic sensor noise, seed 0)",
                              "per_mode": cv})

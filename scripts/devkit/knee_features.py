@@ -56,8 +56,8 @@ def features(e) -> dict[str, np.ndarray]:
     ul, ll = rel[:, UL], rel[:, LL]
     thigh = np.broadcast_to(o[body.KNEES], ul.shape[:-1] + (3,))
     knee = o[UL][None] + rot.rotate(ul, thigh)
-    flex = rot.angle_between(ul, ll)
-    hip = rot.angle_between(ul, rot.identity(ul.shape[:-1]))
+    angles = kc.pose_angles(rel)  # the shipped predictor's own definition
+    flex, hip = angles["flex"], angles["hip"]
     w = np.zeros(flex.shape)
     w[1:] = rot.angle_between(ll[1:], ll[:-1]) * fps
     wu = np.zeros(flex.shape)

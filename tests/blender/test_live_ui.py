@@ -403,3 +403,30 @@ def test_stop_with_a_rig_it_cannot_map_still_bakes_the_take_and_says_why(scene, 
     finally:
         live_ui.disconnect()
         s.rig = None
+
+
+def test_the_live_panel_shows_the_newest_predicted_knee_error_and_warns_above_the_threshold(scene):
+    """Issue 18: the timer keeps the newest result's predicted knee error; the panel row says it, in red with
+    'check' above the scene's Check Above threshold (the markers' one), and says why when there is none."""
+    from .test_ui_draw import Layout
+
+    pose = _random_pose(3)
+    r = _result(pose)
+    r.knee_predicted = np.array([0.04, 0.31])
+    live_ui._state.update(session=_FakeSession([r]), target="")
+    try:
+        live_ui.tick()
+        knee = live_ui._state["knee"]
+    finally:
+        live_ui._state.update(session=None, knee=None)
+    np.testing.assert_array_equal(knee, [0.04, 0.31])
+    scene.sparsepose_check_threshold = 0.2
+    log: list = []
+    assert live_ui.knee_row(Layout(log), scene, knee, None) is True
+    assert any("left 4 cm, right 31 cm" in s and "check" in s for s in log)
+    log.clear()
+    assert live_ui.knee_row(Layout(log), scene, np.array([0.04, 0.05]), None) is False
+    assert any("right 5 cm" in s and "check" not in s for s in log)
+    log.clear()
+    assert live_ui.knee_row(Layout(log), scene, None, "no knee-error calibration") is False
+    assert any("no knee-error calibration" in s for s in log)

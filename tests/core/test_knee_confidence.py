@@ -89,6 +89,7 @@ def test_shipped_model_has_a_matching_calibration(model):
     assert note is None and cal is not None
     assert cal.model_sha256 == kc.file_sha256(DEFAULT_MODEL)
     assert {"none", "kalman", "rts"} <= set(cal.modes) and 0.0 < cal.threshold_m < 0.5
+    assert cal.basis == "pose" and set(cal.pose_stats) == set(kc.POSE_ANGLES)  # chosen on the CV folds
 
 
 def test_a_calibration_for_another_model_file_is_not_used(tmp_path, model):
@@ -145,3 +146,50 @@ def test_upper_leg_variance_without_expanding_the_rest():
     rows = out.variance_of(kc.UPPER_LEGS)
     assert out._variance is None  # still not expanded
     np.testing.assert_array_equal(rows, out.variance[:, list(kc.UPPER_LEGS)])
+
+
+def test_pose_angles_are_the_knee_flexion_and_the_hip_angle():
+    rel = rot.identity((3, 23))
+    ul, ll = list(kc.UPPER_LEGS), list(body.KNEES)
+    rel[1, ul[0]] = rot.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(30.0))  # the left thigh forward
+    rel[1, ll[0]] = rel[1, ul[0]]                                                       # its shin with it: straight
+    rel[2, ll[1]] = rot.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(-60.0))  # the right knee bent
+    a = kc.pose_angles(rel)
+    np.testing.assert_allclose(np.degrees(a["hip"]), [[0, 0], [30, 0], [0, 0]], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(a["flex"]), [[0, 0], [0, 0], [0, 60]], atol=1e-9)
+    stats = {"flex": [0.3, 0.2], "hip": [0.2, 0.1]}
+    raw = kc.pose_raw(rel, stats)
+    assert raw[1, 0] > raw[0, 0] and raw[2, 1] > raw[0, 1] and np.all(raw > 0)  # more bent: more likely wrong
+
+
+def test_a_calibration_names_a_known_basis_and_the_pose_basis_its_statistics():
+    base = _calibration()
+    pose = replace(base, basis="pose", pose_stats={"flex": [0.3, 0.2], "hip": [0.2, 0.1]})
+    again = kc.Calibration.from_dict(json.loads(json.dumps(pose.to_dict())))
+    assert again.basis == "pose" and again.pose_stats == pose.pose_stats
+    assert kc.Calibration.from_dict(json.loads(json.dumps(base.to_dict()))).basis == "variance"
+    with pytest.raises(ValueError, match="basis"):
+        replace(base, basis="guess")
+    with pytest.raises(ValueError, match="pose_stats"):
+        replace(base, basis="pose")
+
+
+def test_the_live_step_gives_the_offline_causal_prediction_also_across_a_dropout(model):
+    """KneeStep (live) = KneeConfidence.predict for a causal mode: the same curve on the same network output,
+    the same growth inside a gap (the live panel and the baked take agree)."""
+    from addon.live.estimator import NetworkEstimator
+
+    take = synthetic.walking_take(3.0)
+    q, valid = take.sensors()
+    valid = valid.copy()
+    valid[70:100, 2] = False  # the right lower leg drops out for half a second
+    est = pipeline.estimate(replace(take, sensor_quats=q, sensor_valid=valid), model, mode="kalman")
+    live = NetworkEstimator(model, "kalman")
+    assert live.knee_note is None and live.knee_threshold_m == kc.load_calibration(model.path)[0].threshold_m
+    got = []
+    for t in range(len(q)):
+        live.step(q[t], valid[t])
+        got.append(live.knee_predicted)
+    got = np.array(got)
+    np.testing.assert_allclose(got, est.knee_error_predicted, rtol=1e-4, atol=1e-6)
+    assert np.all(got[70:100] >= got[69] - 1e-9)  # inside the gap: never below the last valid sample
