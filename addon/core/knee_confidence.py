@@ -42,7 +42,6 @@ from pathlib import Path
 import numpy as np
 
 from . import body, modes
-from . import rotations as rot
 
 #: The calibration file beside a model: ``default.onnx`` → ``default.knee.json``.
 CALIBRATION_SUFFIX = ".knee.json"
@@ -52,6 +51,7 @@ UPPER_LEGS = (body.INDEX["LeftUpperLeg"], body.INDEX["RightUpperLeg"])
 BASES = ("pose", "variance")
 #: The pose basis's angles (:func:`pose_angles`).
 POSE_ANGLES = ("flex", "hip")
+_UPPER, _LOWER = np.array(UPPER_LEGS), np.array(body.KNEES)
 
 
 def calibration_path(model_path: str | Path) -> Path:
@@ -187,8 +187,10 @@ def pose_angles(rel_quats: np.ndarray) -> dict[str, np.ndarray]:
     the upper and the lower leg) and hip angle (the upper leg's rotation from the pelvis), from pelvis-relative
     orientations ``rel_quats [..., 23, 4]``."""
     q = np.asarray(rel_quats, dtype=float)
-    upper, lower = q[..., list(UPPER_LEGS), :], q[..., list(body.KNEES), :]
-    return {"flex": rot.angle_between(upper, lower), "hip": rot.angle_between(upper, rot.identity(upper.shape[:-1]))}
+    upper, lower = q[..., _UPPER, :], q[..., _LOWER, :]
+    # unit quaternions: the angle of a⁻¹b is 2·acos|a·b| (a few array calls: the live step runs this per sample)
+    flex = 2.0 * np.arccos(np.minimum(np.abs((upper * lower).sum(axis=-1)), 1.0))
+    return {"flex": flex, "hip": 2.0 * np.arccos(np.minimum(np.abs(upper[..., 0]), 1.0))}
 
 
 def pose_raw(rel_quats: np.ndarray, stats: dict) -> np.ndarray:
@@ -199,7 +201,8 @@ def pose_raw(rel_quats: np.ndarray, stats: dict) -> np.ndarray:
 
 def pose_raw_from_angles(angles: dict[str, np.ndarray], stats: dict) -> np.ndarray:
     """:func:`pose_raw` from :func:`pose_angles`' result."""
-    z = sum((angles[k] - stats[k][0]) / stats[k][1] for k in POSE_ANGLES)
+    (m0, s0), (m1, s1) = (stats[k] for k in POSE_ANGLES)
+    z = (angles[POSE_ANGLES[0]] - m0) * (1.0 / s0) + (angles[POSE_ANGLES[1]] - m1) * (1.0 / s1)
     return np.logaddexp(0.0, z)  # softplus: positive, and only linear in the far bends (an exp would explode there)
 
 
