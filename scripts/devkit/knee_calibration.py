@@ -123,27 +123,37 @@ def main(argv: list[str] | None = None) -> int:
         if args.cache:
             np.savez_compressed(args.cache, **{f"{g}/{k}": v for g, d in data.items() for k, v in d.items()})
     groups = list(data)
-    stats: dict = {}
-    if args.basis == "pose":  # the folds' own statistics (clean realisation, valid frames), then softplus(Σ z)
-        stats = {k: [float(a.mean()), float(a.std())] for k in kc.POSE_ANGLES
-                 for a in [np.concatenate([data[g][k][data[g]["valid"]] for g in groups])]}
+    ok = {g: data[g]["valid"] for g in groups}
+
+    def pose_stats(of: list[str]) -> dict:  # the pose basis's statistics over these folds' valid frames
+        return {k: [float(a.mean()), float(a.std())] for k in kc.POSE_ANGLES
+                for a in [np.concatenate([data[g][k][ok[g]] for g in of])]}
+
+    def raw_of(g: str, stats: dict, tag: str = "") -> np.ndarray:
+        d = data[g]
+        if args.basis == "pose":  # softplus(Σ z), z with ``stats``
+            return kc.pose_raw_from_angles({k: d[tag + k] for k in kc.POSE_ANGLES}, stats)
+        return d[tag + "var_raw"]
+
+    stats = pose_stats(groups) if args.basis == "pose" else {}
     for g in groups:
         for tag in ("", "drop_"):
-            d = data[g]
-            d[tag + "raw"] = (kc.pose_raw_from_angles({k: d[tag + k] for k in kc.POSE_ANGLES}, stats)
-                              if args.basis == "pose" else d[tag + "var_raw"])
+            data[g][tag + "raw"] = raw_of(g, stats, tag)
+    # the fold-by-fold check: statistics and curve from the other folds only (nothing from the held-out fold)
+    held_out_raw = {g: {h: raw_of(h, pose_stats([x for x in groups if x != g]) if stats else {})[ok[h]]
+                        for h in groups} for g in groups}
     mode_names = [m.name for m in modes.available(True)]
     cal_modes, cv = {}, {}
     for m in mode_names:
-        ok = {g: data[g]["valid"] for g in groups}
         raw = {g: data[g]["raw"][ok[g]] for g in groups}
         meas = {g: data[g][m][ok[g]] for g in groups}
         cal_modes[m] = fit_curve(np.concatenate(list(raw.values())), np.concatenate(list(meas.values())))
         folds = {}
         for g in groups:  # the curve fit without g, scored on g
             others = [h for h in groups if h != g]
-            c = fit_curve(np.concatenate([raw[h] for h in others]), np.concatenate([meas[h] for h in others]))
-            pr = c.apply(raw[g])
+            r = held_out_raw[g]
+            c = fit_curve(np.concatenate([r[h] for h in others]), np.concatenate([meas[h] for h in others]))
+            pr = c.apply(r[g])
             folds[g] = {"corr": round(_corr(pr, meas[g]), 3), "ratio": round(float(pr.mean() / meas[g].mean()), 3),
                         "top_decile_vs_median": round(deciles(pr, meas[g])[-1] / float(np.median(meas[g])), 2)}
         cv[m] = folds
