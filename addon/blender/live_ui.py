@@ -700,7 +700,8 @@ def knee_row(layout, scene, knee: np.ndarray | None, note: str | None) -> bool:
         if note:
             layout.label(text=f"Predicted knee error: {note}"[:120], icon="INFO")
         return False
-    threshold = float(getattr(scene, "sparsepose_check_threshold", markers.default_threshold()))
+    threshold = getattr(scene, "sparsepose_check_threshold", None)  # the calibration file only if unregistered
+    threshold = float(markers.default_threshold() if threshold is None else threshold)
     warn = bool(np.max(knee) > threshold)
     row = layout.row()
     row.alert = warn

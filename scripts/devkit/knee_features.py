@@ -117,11 +117,10 @@ def report(d: dict[str, np.ndarray]) -> None:
                   f"(per group {per})")
 
 
-def test_rows(noisy: bool) -> dict[str, np.ndarray]:
-    """The features, the measured error and the shipped prediction of the shipped model on the test subjects."""
-    ship = Model.load()
+def test_rows(takes: list, ship: Model, noisy: bool) -> dict[str, np.ndarray]:
+    """The features, the measured error and the shipped prediction of the shipped model on the test ``takes``."""
     rows: dict[str, list] = {}
-    for i, t in enumerate(dataset.load_takes(dataset.split_files("test"), log=lambda *a: None)):
+    for i, t in enumerate(takes):
         e = pipeline.estimate(with_sensors(t, sensors.NoiseModel() if noisy else None, i), ship, "rts", root="reference")
         f = features(e)
         f["err"], f["pred"] = e.knee_error, e.knee_error_predicted
@@ -141,8 +140,9 @@ def zsum(d: dict[str, np.ndarray], names: tuple[str, ...], ref: dict[str, np.nda
 
 def report_test(d: dict[str, np.ndarray]) -> None:
     names = [k for k in d if k not in ("err", "group")]
+    takes, ship = dataset.load_takes(dataset.split_files("test"), log=lambda *a: None), Model.load()
     for noisy in (False, True):
-        t = test_rows(noisy)
+        t = test_rows(takes, ship, noisy)
         err = t["err"].ravel()
         cols = ["pred"] + names
         print(f"test subjects, {'noisy' if noisy else 'clean'}, pooled correlation:",
